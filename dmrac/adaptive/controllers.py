@@ -1,12 +1,16 @@
 """The inner-loop controllers behind one interface: baseline, MRAC, GP-MRAC, DMRAC.
 
 Symbols (paper Sec. III-V, DESIGN.md signs):
-  x, r, u     state (n), command, control (m); plant ``x_dot = A x + B (u + Delta(x))``
+  x, r, u     state (n), command, control (m); plant ``x_dot = A x + B (u + Delta(z))``
+  z           the state the uncertainty depends on (n_z), the adaptive element's input;
+              ``z = x`` unless the caller passes it (the companion's position configuration
+              tracks an error state x but the wind and mass forces depend on the flight
+              state z: altitude and velocity)
   x_rm        reference-model state, ``x_rm_dot = A_rm x_rm + B_rm r`` (discretised exactly)
   e           ``x - x_rm``
   u           ``-K x + K_r r - nu_ad``
-  nu_ad       adaptive element: 0 (baseline), ``W^T Phi(x)`` (MRAC: RBF features; DMRAC: DNN
-              features), or the GP posterior mean (GP-MRAC)
+  nu_ad       adaptive element: 0 (baseline), ``W^T Phi(z)`` (MRAC: RBF features; DMRAC: DNN
+              features), or the GP posterior mean at z (GP-MRAC)
   W, Gamma    weights and learning rate of ``W_dot = Gamma proj(W, Phi e^T P B)``
 
 Safety ("guard every learned output"): nu_ad is saturated to ``law.nu_max`` per component; a
@@ -14,7 +18,7 @@ non-finite Phi or nu_ad is a fault: nu_ad = 0 for that step (the baseline acts a
 weights are not updated, and ``fallbacks`` counts it.
 
 One DMRAC step (Algorithm 1, fast time scale): apply a published training round if due;
-Phi(x) from the current snapshot; nu_ad; W update; candidate (x, y) through the kernel test
+Phi(z) from the current snapshot; nu_ad; W update; candidate (z, y) through the kernel test
 into the queue for the trainer; request the next round when the trainer is idle.
 """
 
@@ -65,6 +69,7 @@ class AdaptiveController(Protocol):
         *,
         t_s: float | None = None,
         x_dot: np.ndarray | None = None,
+        z: np.ndarray | None = None,
     ) -> np.ndarray: ...
 
     def internals(self) -> dict[str, float]: ...
@@ -78,11 +83,14 @@ class BaselineController:
     name: ClassVar[str] = "baseline"
     uses_model_error_labels: ClassVar[bool] = False
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig) -> None:
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, n_z: int | None = None
+    ) -> None:
         self.config = config
         ref = config.reference
         self.rm = design_second_order(A, B, ref.omega_n, ref.zeta, ref.q)
         self.n, self.m = self.rm.n, self.rm.m
+        self.n_z = self.n if n_z is None else n_z
         self.frozen = config.frozen
         self.labeler = ModelErrorLabeler(self.rm.A, self.rm.B, config.derivative_tau_s)
         self._disc: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -109,15 +117,18 @@ class BaselineController:
         *,
         t_s: float | None = None,
         x_dot: np.ndarray | None = None,
+        z: np.ndarray | None = None,
     ) -> np.ndarray:
-        """One control step at state ``x`` and command ``r``; returns u (m)."""
+        """One control step at state ``x``, command ``r`` and adaptive input ``z`` (default
+        x; n_z values); returns u (m)."""
         x = np.asarray(x, dtype=float)
         r = np.asarray(r, dtype=float)
+        z = x if z is None else np.asarray(z, dtype=float)
         self.t_s = t_s if t_s is not None else (0.0 if self.t_s is None else self.t_s + dt)
         self.e = x - self.x_rm
         if self.uses_model_error_labels:
-            self._label = self.labeler.label(x, dt, x_dot)
-        nu = self._adapt(x, dt, x_dot)
+            self._label = self.labeler.label(x, dt, x_dot, z)
+        nu = self._adapt(z, dt)
         self.fault = nu is None or not _finite(nu)
         if self.fault:
             self.fallbacks += 1
@@ -130,13 +141,13 @@ class BaselineController:
         self.nu_ad = nu
         self.u = -self.rm.K @ x + self.rm.K_r @ r - nu
         if self.uses_model_error_labels:
-            self.labeler.record(x, self.u)
+            self.labeler.record(x, self.u, z)
         Ad, Bd = self._discrete(dt)
         self.x_rm = Ad @ self.x_rm + Bd @ r
         return self.u
 
-    def _adapt(self, x: np.ndarray, dt: float, x_dot: np.ndarray | None) -> np.ndarray | None:
-        """Raw nu_ad at x (None on a fault); subclasses also update their estimate here."""
+    def _adapt(self, z: np.ndarray, dt: float) -> np.ndarray | None:
+        """Raw nu_ad at z (None on a fault); subclasses also update their estimate here."""
         return np.zeros(self.m)
 
     def _discrete(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -160,8 +171,10 @@ class BaselineController:
 class _LawController(BaselineController):
     """``nu_ad = W^T Phi(x)`` with the adaptive law; subclasses provide Phi."""
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, k: int) -> None:
-        super().__init__(A, B, config)
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, n_z: int | None, k: int
+    ) -> None:
+        super().__init__(A, B, config, n_z)
         law = config.law
         self.W = np.zeros((k, self.m))
         self.law = AdaptiveLaw(
@@ -173,11 +186,11 @@ class _LawController(BaselineController):
         )
         self._phi = np.zeros(k)
 
-    def _features(self, x: np.ndarray) -> np.ndarray:
+    def _features(self, z: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def _adapt(self, x: np.ndarray, dt: float, x_dot: np.ndarray | None) -> np.ndarray | None:
-        phi = self._features(x)
+    def _adapt(self, z: np.ndarray, dt: float) -> np.ndarray | None:
+        phi = self._features(z)
         if not _finite(phi):
             return None
         self._phi = phi
@@ -200,13 +213,14 @@ class MRACController(_LawController):
 
     name: ClassVar[str] = "mrac"
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig) -> None:
-        n = np.atleast_2d(A).shape[0]
-        self.rbf = RBFFeatures(n, config.rbf)
-        super().__init__(A, B, config, self.rbf.k)
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, n_z: int | None = None
+    ) -> None:
+        self.rbf = RBFFeatures(n_z or np.atleast_2d(A).shape[0], config.rbf)
+        super().__init__(A, B, config, n_z, self.rbf.k)
 
-    def _features(self, x: np.ndarray) -> np.ndarray:
-        return self.rbf.phi(x)
+    def _features(self, z: np.ndarray) -> np.ndarray:
+        return self.rbf.phi(z)
 
 
 class GPMRACController(BaselineController):
@@ -216,16 +230,18 @@ class GPMRACController(BaselineController):
     name: ClassVar[str] = "gpmrac"
     uses_model_error_labels: ClassVar[bool] = True
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig) -> None:
-        super().__init__(A, B, config)
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, n_z: int | None = None
+    ) -> None:
+        super().__init__(A, B, config, n_z)
         gp = config.gp
-        scale = broadcast("adaptive.gp.length_scale", gp.length_scale, self.n)
-        self.gp = SparseOnlineGP(self.n, self.m, np.array(scale), gp.noise, gp.budget, gp.tol)
+        scale = broadcast("adaptive.gp.length_scale", gp.length_scale, self.n_z)
+        self.gp = SparseOnlineGP(self.n_z, self.m, np.array(scale), gp.noise, gp.budget, gp.tol)
 
-    def _adapt(self, x: np.ndarray, dt: float, x_dot: np.ndarray | None) -> np.ndarray | None:
+    def _adapt(self, z: np.ndarray, dt: float) -> np.ndarray | None:
         if self._label is not None and not self.frozen and _finite(self._label[1]):
             self.gp.update(*self._label)
-        return self.gp.mean(x)
+        return self.gp.mean(z)
 
     def internals(self) -> dict[str, float]:
         out = super().internals()
@@ -288,9 +304,11 @@ class DMRACController(_LawController):
 
     name: ClassVar[str] = "dmrac"
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig) -> None:
-        A2, B2 = np.atleast_2d(A), np.atleast_2d(B)
-        n, m = A2.shape[0], B2.shape[1]
+    def __init__(
+        self, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig, n_z: int | None = None
+    ) -> None:
+        n = n_z or np.atleast_2d(A).shape[0]  # the network's input is z
+        m = np.atleast_2d(B).shape[1]
         self.net = DeepNet(n, m, config.network)
         k = self.net.k
         buf = config.buffer
@@ -301,7 +319,7 @@ class DMRACController(_LawController):
             buf.min_points,
         )
         self.uses_model_error_labels = config.label == "model_error"  # type: ignore[misc]
-        super().__init__(A, B, config, k)
+        super().__init__(A, B, config, n_z, k)
         self.snapshot = self.trainer.snapshot
         self.view = self.trainer.buffer.view(seq=0)
         self._unconfirmed = _Unconfirmed(buf.p_max, n, m, k)
@@ -322,29 +340,29 @@ class DMRACController(_LawController):
             self.trainer.start()
 
     # -- per step ----------------------------------------------------------------------
-    def _features(self, x: np.ndarray) -> np.ndarray:
-        return self.snapshot.phi(x)
+    def _features(self, z: np.ndarray) -> np.ndarray:
+        return self.snapshot.phi(z)
 
-    def _adapt(self, x: np.ndarray, dt: float, x_dot: np.ndarray | None) -> np.ndarray | None:
+    def _adapt(self, z: np.ndarray, dt: float) -> np.ndarray | None:
         if self.frozen:
-            return super()._adapt(x, dt, x_dot)
+            return super()._adapt(z, dt)
         assert self.t_s is not None
-        self._collect_round(x, self.t_s)
-        nu = super()._adapt(x, dt, x_dot)
+        self._collect_round(z, self.t_s)
+        nu = super()._adapt(z, dt)
         if nu is not None and _finite(nu):
-            self._record_candidate(x, nu)
+            self._record_candidate(z, nu)
         self._request_round(self.t_s)
         return nu
 
-    def _record_candidate(self, x: np.ndarray, nu: np.ndarray) -> None:
+    def _record_candidate(self, z: np.ndarray, nu: np.ndarray) -> None:
         if self.config.label == "dmrgen":
-            x_c, y_c = x, nu  # the D-MRGeN estimate W^T Phi(x), before this step's update
+            z_c, y_c = z, nu  # the D-MRGeN estimate W^T Phi(z), before this step's update
         elif self._label is not None and _finite(self._label[1]):
-            x_c, y_c = self._label
+            z_c, y_c = self._label
         else:
             return
-        # Novelty is pre-screened with Phi(x) (already computed) against what the control
-        # step knows of B; the trainer re-tests with Phi(x_c) before inserting.
+        # Novelty is pre-screened with Phi(z) (already computed) against what the control
+        # step knows of B; the trainer re-tests with Phi(z_c) before inserting.
         phi = self._phi
         gamma = min(self.view.gamma(phi), self._unconfirmed.gamma(phi))
         if gamma < self.config.buffer.zeta_tol:
@@ -353,7 +371,7 @@ class DMRACController(_LawController):
             self.candidates_overflow += 1
             return
         self._seq += 1
-        self._unconfirmed.add(x_c, y_c, phi, self._seq)
+        self._unconfirmed.add(z_c, y_c, phi, self._seq)
 
     def _request_round(self, t: float) -> None:
         if self._inflight is not None or not self.trainer.idle or t < self._next_request_s:
@@ -369,7 +387,7 @@ class DMRACController(_LawController):
         self._submitted_seq = self._seq
         self._next_request_s = t + period
 
-    def _collect_round(self, x: np.ndarray, t: float) -> None:
+    def _collect_round(self, z: np.ndarray, t: float) -> None:
         flight = self._inflight
         if flight is None:
             return
@@ -391,20 +409,20 @@ class DMRACController(_LawController):
             if result is None or result.index < flight.index:
                 return
         self._inflight = None
-        self._apply(result, x, t)
+        self._apply(result, z, t)
 
-    def _apply(self, result: RoundResult, x: np.ndarray, t: float) -> None:
+    def _apply(self, result: RoundResult, z: np.ndarray, t: float) -> None:
         self.view = result.view
         self._unconfirmed.confirm(result.view.seq)
         if result.error is not None:
             self.last_error = result.error
         jump = None
         if result.snapshot is not None:
-            nu_old = self.W.T @ self.snapshot.phi(x)
+            nu_old = self.W.T @ self.snapshot.phi(z)
             self.snapshot = result.snapshot
             W = self.snapshot.theta_n.copy()
             self.W = clip_columns(W, self.config.law.w_max) if self.config.law.projection else W
-            nu_new = self.W.T @ self.snapshot.phi(x)
+            nu_new = self.W.T @ self.snapshot.phi(z)
             jump = self.last_jump = float(np.max(np.abs(nu_new - nu_old)))
             self.max_jump = max(self.max_jump, self.last_jump)
             self.rounds_published += 1
@@ -490,9 +508,15 @@ CONTROLLERS: dict[str, type[BaselineController]] = {
 
 
 def make_controller(
-    name: str, A: np.ndarray, B: np.ndarray, config: AdaptiveConfig | dict[str, Any] | None = None
+    name: str,
+    A: np.ndarray,
+    B: np.ndarray,
+    config: AdaptiveConfig | dict[str, Any] | None = None,
+    *,
+    n_z: int | None = None,
 ) -> BaselineController:
-    """Controller by name: ``baseline``, ``mrac``, ``gpmrac`` or ``dmrac``."""
+    """Controller by name: ``baseline``, ``mrac``, ``gpmrac`` or ``dmrac``; ``n_z`` is the
+    size of the adaptive element's input z (default: the state's, z = x)."""
     if name not in CONTROLLERS:
         raise ConfigError(
             f"config controller: unknown controller {name!r}; choose from {list(CONTROLLERS)}"
@@ -501,4 +525,4 @@ def make_controller(
         config = AdaptiveConfig.paper()
     elif isinstance(config, dict):
         config = AdaptiveConfig.from_dict(config)
-    return CONTROLLERS[name](A, B, config)
+    return CONTROLLERS[name](A, B, config, n_z)

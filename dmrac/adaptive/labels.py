@@ -3,16 +3,18 @@
 Symbols:
   x_k, u_k   state at step k and the command held (zero-order hold) over [t_k, t_k+1)
   x_dot_hat  state-derivative estimate
-  y          measured matched uncertainty ``y = B^+ (x_dot_hat - A x - B u)`` ~ Delta(x)
+  y          measured matched uncertainty ``y = B^+ (x_dot_hat - A x - B u)`` ~ Delta(z)
+  z_k        the adaptive element's input at step k (default x_k): the label's input point
 
 Without an external derivative, the label for the interval [t_{k-1}, t_k] uses the
 difference quotient ``(x_k - x_{k-1}) / dt``, which is the interval's *mean* derivative; it
-is attributed to the midpoint ``(x_{k-1} + x_k) / 2`` with the command ``u_{k-1}`` that acted
-over the whole interval, which makes the label second-order accurate in dt. An optional
+is attributed to the midpoint ``(x_{k-1} + x_k) / 2`` (and the input point to ``(z_{k-1} +
+z_k) / 2``) with the command ``u_{k-1}`` that acted over the whole interval, which makes the
+label second-order accurate in dt. An optional
 first-order filter (time constant ``tau`` [s]) smooths the label on noisy states; it filters
 the whole residual ``x_dot_hat - A x - B u``, not the quotient alone: a filtered derivative
 minus an unfiltered command would read every change of u as uncertainty.
-With an external ``x_dot`` (e.g. the EKF's acceleration) the label is taken at ``x_k``
+With an external ``x_dot`` (e.g. the EKF's acceleration) the label is taken at ``x_k, z_k``
 with the command that was acting when it was measured, ``u_{k-1}``.
 """
 
@@ -31,19 +33,27 @@ class ModelErrorLabeler:
 
     def reset(self) -> None:
         self._x_prev: np.ndarray | None = None
+        self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._y_filtered: np.ndarray | None = None
 
     def label(
-        self, x: np.ndarray, dt: float, x_dot: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        dt: float,
+        x_dot: np.ndarray | None = None,
+        z: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(x_label, y)`` for the interval that ended at ``x``; None on the first step."""
-        if self._x_prev is None or self._u_prev is None:
+        """``(z_label, y)`` for the interval that ended at ``x`` (input ``z``, default x);
+        None on the first step."""
+        if self._x_prev is None or self._z_prev is None or self._u_prev is None:
             return None
+        z = x if z is None else z
         if x_dot is not None:
-            x_at, xdot = x, np.asarray(x_dot, dtype=float)
+            x_at, z_at, xdot = x, z, np.asarray(x_dot, dtype=float)
         else:
             x_at = 0.5 * (self._x_prev + x)
+            z_at = 0.5 * (self._z_prev + z)
             xdot = (x - self._x_prev) / dt
         y = self.B_pinv @ (xdot - self.A @ x_at - self.B @ self._u_prev)
         if x_dot is None and self.tau_s > 0.0:
@@ -51,9 +61,10 @@ class ModelErrorLabeler:
                 self._y_filtered = y
             self._y_filtered = self._y_filtered + dt / (self.tau_s + dt) * (y - self._y_filtered)
             y = self._y_filtered
-        return x_at, y
+        return z_at, y
 
-    def record(self, x: np.ndarray, u: np.ndarray) -> None:
-        """Remember the state and the command sent at it, for the next step's label."""
+    def record(self, x: np.ndarray, u: np.ndarray, z: np.ndarray | None = None) -> None:
+        """Remember the state (and input z), and the command sent at it, for the next label."""
         self._x_prev = np.array(x, dtype=float)
+        self._z_prev = self._x_prev if z is None else np.array(z, dtype=float)
         self._u_prev = np.array(u, dtype=float)

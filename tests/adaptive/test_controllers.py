@@ -14,7 +14,14 @@ from dmrac.adaptive import (
     make_controller,
     save_checkpoint,
 )
-from dmrac.adaptive.config import LawConfig, NetworkConfig, RBFConfig, TrainerConfig
+from dmrac.adaptive.config import (
+    BufferConfig,
+    LawConfig,
+    NetworkConfig,
+    RBFConfig,
+    ReferenceConfig,
+    TrainerConfig,
+)
 from dmrac.adaptive.plants import fly, step_commands
 from dmrac.errors import ConfigError
 from tests.adaptive.wing_rock import DT, PLANT, config
@@ -147,3 +154,48 @@ def test_checkpoint_with_another_architecture_is_a_clear_error(tmp_path) -> None
         load_checkpoint(path, target)
     with pytest.raises(CheckpointError, match="no such file"):
         load_checkpoint(tmp_path / "missing.pt", target)
+
+
+def _scheduled_run(name: str, cfg: AdaptiveConfig) -> tuple[float, object]:
+    """A regulated error double integrator ``e_dot = [e_v, u + Delta(z)]`` whose uncertainty
+    depends on a scheduled state z (here an altitude-like sweep) and not on e: the
+    companion's position configuration in one axis. Returns (RMS |e| after 20 s, controller)."""
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    delta = lambda z: 1.0 + 0.8 * np.sin(2.0 * z)  # noqa: E731
+    controller = make_controller(name, A, B, cfg, n_z=1)
+    x, errors = np.zeros(2), []
+    for i in range(int(60.0 / DT)):
+        t = i * DT
+        z = np.array([2.0 * np.sin(2 * np.pi * t / 20.0)])
+        u = controller.step(x, np.zeros(1), DT, t_s=t, z=z)
+        x = x + DT * np.array([x[1], 0.0]) + np.array([0.5 * DT**2, DT]) * (u[0] + delta(z[0]))
+        errors.append(np.linalg.norm(x))
+    return float(np.sqrt(np.mean(np.square(errors[int(20.0 / DT) :])))), controller
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", ["mrac", "gpmrac", "dmrac"])
+def test_adaptive_input_z_other_than_the_state(name: str) -> None:
+    """``step(..., z=...)`` feeds the adaptive element z, not x: each adaptive controller
+    learns a Delta(z) that no function of the error state could represent."""
+    cfg = config().replace(
+        reference=ReferenceConfig(omega_n=1.5, zeta=0.9),
+        network=NetworkConfig(input_scale=(2.0,), seed=0),
+        rbf=RBFConfig(lower=(-2.5,), upper=(2.5,), n_per_dim=11),
+        buffer=BufferConfig(zeta_tol=0.005, min_points=16),  # a 1-D z has few novel points
+        trainer=TrainerConfig(optimizer="adam", lr=1e-3, lockstep=True),
+    )
+    baseline, _ = _scheduled_run("baseline", cfg)
+    adaptive, controller = _scheduled_run(name, cfg)
+    try:
+        assert controller.n_z == 1 and controller.n == 2
+        assert adaptive < 0.5 * baseline, (name, adaptive, baseline)
+        if name == "dmrac":
+            assert controller.net.n == 1 and controller.rounds_published > 0
+            z = np.linspace(-1.8, 1.8, 50)[:, None]
+            fit = controller.snapshot.predict(z)[:, 0]
+            true = 1.0 + 0.8 * np.sin(2.0 * z[:, 0])
+            assert np.sqrt(np.mean((fit - true) ** 2)) / np.sqrt(np.mean(true**2)) < 0.2
+    finally:
+        controller.close()
