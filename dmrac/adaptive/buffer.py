@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 Outcome = Literal["added", "replaced", "dropped", "not_novel", "invalid"]
 
@@ -40,15 +41,21 @@ Outcome = Literal["added", "replaced", "dropped", "not_novel", "invalid"]
 RANK_RTOL = 1e-5
 
 
+@njit(cache=True, error_model="numpy")
 def kernel_gamma(phi: np.ndarray, stored: np.ndarray, stored_norm2: np.ndarray) -> float:
-    """Paper's eq:kernel_test, ``min_p |phi - Phi_p|^2 / |phi|`` (inf for an empty buffer)."""
+    """Paper's eq:kernel_test, ``min_p |phi - Phi_p|^2 / |phi|`` (inf for an empty buffer).
+
+    Compiled: the control step runs it against B and its own queue every step."""
     if stored.shape[0] == 0:
-        return float("inf")
-    phi_norm2 = float(phi @ phi)
+        return np.inf
+    phi_norm2 = phi @ phi
     if phi_norm2 == 0.0:
         return 0.0
-    dist2 = stored_norm2 - 2.0 * (stored @ phi) + phi_norm2
-    return max(float(dist2.min()), 0.0) / np.sqrt(phi_norm2)
+    dots = stored @ phi
+    best = np.inf
+    for p in range(stored.shape[0]):
+        best = min(best, stored_norm2[p] - 2.0 * dots[p] + phi_norm2)
+    return max(best, 0.0) / np.sqrt(phi_norm2)
 
 
 def significant_spectrum(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -123,25 +123,25 @@ class BaselineController:
         x; n_z values); returns u (m)."""
         x = np.asarray(x, dtype=float)
         r = np.asarray(r, dtype=float)
-        z = x if z is None else np.asarray(z, dtype=float)
+        z_in = None if z is None else np.asarray(z, dtype=float)
         self.t_s = t_s if t_s is not None else (0.0 if self.t_s is None else self.t_s + dt)
         self.e = x - self.x_rm
         if self.uses_model_error_labels:
-            self._label = self.labeler.label(x, dt, x_dot, z)
-        nu = self._adapt(z, dt)
+            self._label = self.labeler.label(x, dt, x_dot, z_in)
+        nu = self._adapt(x if z_in is None else z_in, dt)
         self.fault = nu is None or not _finite(nu)
         if self.fault:
             self.fallbacks += 1
             nu = np.zeros(self.m)
         else:
             nu_max = self.config.law.nu_max
-            if np.any(np.abs(nu) > nu_max):
+            if max(map(abs, nu.tolist())) > nu_max:
                 self.saturations += 1
                 nu = np.clip(nu, -nu_max, nu_max)
         self.nu_ad = nu
         self.u = -self.rm.K @ x + self.rm.K_r @ r - nu
         if self.uses_model_error_labels:
-            self.labeler.record(x, self.u, z)
+            self.labeler.record(x, self.u, z_in)
         Ad, Bd = self._discrete(dt)
         self.x_rm = Ad @ self.x_rm + Bd @ r
         return self.u
@@ -178,7 +178,7 @@ class _LawController(BaselineController):
         law = config.law
         self.W = np.zeros((k, self.m))
         self.law = AdaptiveLaw(
-            law.gamma * np.eye(k),
+            np.full(k, law.gamma),
             self.rm.PB,
             w_max=law.w_max if law.projection else None,
             eps=law.projection_eps,
@@ -195,10 +195,8 @@ class _LawController(BaselineController):
             return None
         self._phi = phi
         nu = self.W.T @ phi
-        if not self.frozen and _finite(nu):
-            W_next = self.law.step(self.W, phi, self.e, dt)
-            if _finite(W_next):
-                self.W = W_next
+        if not self.frozen:
+            self.W = self.law.step(self.W, phi, self.e, dt)
         return nu
 
     def internals(self) -> dict[str, float]:

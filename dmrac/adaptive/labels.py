@@ -21,6 +21,7 @@ with the command that was acting when it was measured, ``u_{k-1}``.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 class ModelErrorLabeler:
@@ -46,16 +47,18 @@ class ModelErrorLabeler:
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """``(z_label, y)`` for the interval that ended at ``x`` (input ``z``, default x);
         None on the first step."""
-        if self._x_prev is None or self._z_prev is None or self._u_prev is None:
+        if self._x_prev is None or self._u_prev is None:
             return None
-        z = x if z is None else z
-        if x_dot is not None:
-            x_at, z_at, xdot = x, z, np.asarray(x_dot, dtype=float)
+        x_dot = None if x_dot is None else np.asarray(x_dot, dtype=float)
+        x_at, y = _residual_label(
+            self.B_pinv, self.A, self.B, self._x_prev, x, self._u_prev, dt, x_dot
+        )
+        if z is None:
+            z_at = x_at
+        elif x_dot is not None or self._z_prev is None:
+            z_at = np.array(z, dtype=float)
         else:
-            x_at = 0.5 * (self._x_prev + x)
             z_at = 0.5 * (self._z_prev + z)
-            xdot = (x - self._x_prev) / dt
-        y = self.B_pinv @ (xdot - self.A @ x_at - self.B @ self._u_prev)
         if x_dot is None and self.tau_s > 0.0:
             if self._y_filtered is None:
                 self._y_filtered = y
@@ -66,5 +69,18 @@ class ModelErrorLabeler:
     def record(self, x: np.ndarray, u: np.ndarray, z: np.ndarray | None = None) -> None:
         """Remember the state (and input z), and the command sent at it, for the next label."""
         self._x_prev = np.array(x, dtype=float)
-        self._z_prev = self._x_prev if z is None else np.array(z, dtype=float)
+        self._z_prev = None if z is None else np.array(z, dtype=float)
         self._u_prev = np.array(u, dtype=float)
+
+
+@njit(cache=True, error_model="numpy")
+def _residual_label(B_pinv, A, B, x_prev, x, u_prev, dt, x_dot):  # type: ignore[no-untyped-def]
+    """``(x_at, B^+ (x_dot_hat - A x_at - B u_prev))``: the difference quotient at the
+    midpoint, or the given ``x_dot`` at x (compiled: it runs every control step)."""
+    if x_dot is None:
+        x_at = 0.5 * (x_prev + x)
+        xdot = (x - x_prev) / dt
+    else:
+        x_at = x.copy()
+        xdot = x_dot
+    return x_at, B_pinv @ (xdot - A @ x_at - B @ u_prev)

@@ -6,7 +6,7 @@ Symbols:
             dynamics eq:14 need this sign; DESIGN.md, "The adaptive law")
   Phi       feature vector Phi(x) (k): DNN last hidden layer + bias, or RBFs
   W         D-MRGeN weights (k x m), ``nu_ad = W^T Phi``
-  Gamma     learning rate (k x k)
+  Gamma     learning rate ``diag(gamma)`` (k); the paper's ``Gamma = 0.5 I``
   P, B      Lyapunov solution and input matrix; the law uses ``P B`` (n x m)
 
 Law: with ``e_dot = A_rm e + B (W*^T Phi - W^T Phi + eps)`` and
@@ -23,8 +23,9 @@ went unstable on wing rock once trained tanh features grew |Phi|^2 fifteen-fold)
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from dmrac.adaptive.projection import clip_columns, gamma_projection, gamma_times
+from dmrac.adaptive.projection import clip_columns, gamma_projection
 
 
 class AdaptiveLaw:
@@ -32,33 +33,50 @@ class AdaptiveLaw:
 
     def __init__(
         self,
-        Gamma: np.ndarray,
+        gamma: float | np.ndarray,
         PB: np.ndarray,
         *,
         w_max: float | None,
         eps: float = 0.1,
         normalize: bool = True,
     ) -> None:
-        """``Gamma`` (k x k), ``PB`` = P B (n x m); ``w_max=None`` switches projection off."""
-        Gamma = np.array(Gamma, dtype=float)
-        scalar = float(Gamma[0, 0])
-        # gamma I, the usual choice, is kept as the scalar: the same W_dot, bit for bit
-        self.Gamma = scalar if np.array_equal(Gamma, scalar * np.eye(len(Gamma))) else Gamma
-        self.PB = np.array(PB, dtype=float)
+        """``gamma``: the diagonal of Gamma (k) or one value for ``gamma I``; ``PB`` = P B
+        (n x m); ``w_max=None`` switches projection off."""
+        self.Gamma = np.array(gamma, dtype=float)
+        self.PB = np.ascontiguousarray(PB, dtype=float)
         self.w_max = w_max
         self.eps = eps
         self.normalize = normalize
 
-    def rate(self, W: np.ndarray, phi: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """``W_dot`` (k x m) at features ``phi`` (k) and tracking error ``e = x - x_rm`` (n)."""
-        Y = np.outer(phi, e @ self.PB)
-        if self.normalize:
-            Y /= 1.0 + phi @ phi
-        if self.w_max is None:
-            return gamma_times(self.Gamma, Y)
-        return gamma_projection(W, Y, self.Gamma, self.w_max, self.eps)
-
     def step(self, W: np.ndarray, phi: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
-        """W after one control step of ``dt`` [s] (a new array; W is not modified)."""
-        W_next = W + dt * self.rate(W, phi, e)
-        return W_next if self.w_max is None else clip_columns(W_next, self.w_max)
+        """W after one control step of ``dt`` [s] (a new array; W is not modified).
+
+        A non-finite update (a NaN error or features, an overflow) is refused: W itself is
+        returned, so the weights stay finite whatever the inputs."""
+        gamma = self.Gamma if self.Gamma.ndim else np.full(phi.shape, float(self.Gamma))
+        w_max = np.inf if self.w_max is None else self.w_max
+        return _euler_step(W, phi, e, self.PB, gamma, w_max, self.eps, self.normalize, dt)
+
+
+@njit(cache=True, error_model="numpy")
+def _euler_step(
+    W: np.ndarray,
+    phi: np.ndarray,
+    e: np.ndarray,
+    PB: np.ndarray,
+    gamma: np.ndarray,
+    w_max: float,
+    eps: float,
+    normalize: bool,
+    dt: float,
+) -> np.ndarray:
+    """``W + dt Gamma proj(W, Phi e^T P B) [/ (1 + Phi^T Phi)]``, projected and clipped when
+    ``w_max`` is finite, W itself when that is not finite: one compiled call per step."""
+    Y = np.outer(phi, e @ PB)
+    if normalize:
+        Y /= 1.0 + phi @ phi
+    if np.isinf(w_max):
+        W_next = W + dt * (gamma.reshape(-1, 1) * Y)
+    else:
+        W_next = clip_columns(W + dt * gamma_projection(W, Y, gamma, w_max, eps), w_max)
+    return W_next if np.isfinite(W_next.sum()) else W.copy()

@@ -9,18 +9,18 @@ Symbols (paper Sec. III, V):
 
 The trainer owns the torch module; the control step only ever touches a
 :class:`FeatureSnapshot`, a frozen set of numpy arrays evaluated without torch or autograd
-(about 6 us for the paper's 200-100 network against ~20 us for a torch forward). Publishing
+(compiled: a few us for the paper's 200-100 network against ~20 us for a torch forward). Publishing
 a round is one reference assignment of a new snapshot, so a reader sees either the old
 weights or the new ones, never a mix.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numba import njit
 
 from dmrac.adaptive.config import NetworkConfig, broadcast
 
@@ -31,15 +31,37 @@ _TORCH_ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
 }
 
 
-def _np_sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * z))
+#: activation codes of the compiled feature kernel
+_ACTIVATION_CODES = {"tanh": 0, "relu": 1, "sigmoid": 2}
 
 
-_NP_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "tanh": np.tanh,
-    "relu": lambda z: np.maximum(z, 0.0),
-    "sigmoid": _np_sigmoid,
-}
+@njit(cache=True, error_model="numpy")
+def _features(x, offset, inv_scale, layers, activation):  # type: ignore[no-untyped-def]
+    """Phi(x) = [h_last(x), 1] for one state: BLAS products, compiled activations."""
+    h = (x - offset) * inv_scale
+    for weight, bias in layers:
+        h = weight @ h + bias
+        for i in range(h.size):
+            if activation == 0:
+                h[i] = np.tanh(h[i])
+            elif activation == 1:
+                h[i] = max(h[i], 0.0)
+            else:
+                h[i] = 0.5 * (1.0 + np.tanh(0.5 * h[i]))
+    phi = np.empty(h.size + 1)
+    phi[:-1] = h
+    phi[-1] = 1.0
+    return phi
+
+
+@njit(cache=True, error_model="numpy")
+def _features_batch(X, offset, inv_scale, layers, activation):  # type: ignore[no-untyped-def]
+    first = _features(X[0], offset, inv_scale, layers, activation)
+    out = np.empty((X.shape[0], first.size))
+    out[0] = first
+    for row in range(1, X.shape[0]):
+        out[row] = _features(X[row], offset, inv_scale, layers, activation)
+    return out
 
 
 class DeepNet(torch.nn.Module):
@@ -125,19 +147,17 @@ class FeatureSnapshot:
 
     def phi(self, x: np.ndarray) -> np.ndarray:
         """Phi(x), shape (k,): last hidden layer followed by the bias feature 1."""
-        act = _NP_ACTIVATIONS[self.activation]
-        h = (x - self.offset) * self.inv_scale
-        for weight, bias in self.layers:
-            h = act(weight @ h + bias)
-        return np.append(h, 1.0)
+        code = _ACTIVATION_CODES[self.activation]
+        return _features(x, self.offset, self.inv_scale, self.layers, code)
 
     def phi_batch(self, X: np.ndarray) -> np.ndarray:
         """Phi for each row of X (N x n) -> (N x k)."""
-        act = _NP_ACTIVATIONS[self.activation]
-        H = (X - self.offset) * self.inv_scale
-        for weight, bias in self.layers:
-            H = act(H @ weight.T + bias)
-        return np.hstack([H, np.ones((H.shape[0], 1))])
+        if len(X) == 0:
+            return np.zeros((0, self.k))
+        code = _ACTIVATION_CODES[self.activation]
+        return _features_batch(
+            np.ascontiguousarray(X, dtype=float), self.offset, self.inv_scale, self.layers, code
+        )
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """The full DNN ``f_theta(x) = theta_n^T Phi(x)`` for each row of X -> (N x m)."""

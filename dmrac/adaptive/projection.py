@@ -4,7 +4,7 @@
 Symbols:
   W       adaptive weights, k x m; each column w_j is projected independently
   Y       unprojected update direction (for D-MRGeN ``Phi e^T P B``), k x m
-  Gamma   learning rate, k x k, symmetric positive definite
+  Gamma   learning rate ``diag(gamma)``, gamma > 0 (k); the paper's ``Gamma = 0.5 I``
   W_max   radius of the ball each column is kept in
   eps     boundary-layer width: the operator starts bending at |w| = W_max / sqrt(1 + eps)
 
@@ -16,43 +16,58 @@ the inner sphere and f = 1 on |w| = W_max. With ``grad f`` parallel to w,
 
 which never increases f beyond 1 in continuous time and keeps ``tr(W~^T Gamma^-1 W~_dot)`` of
 the Lyapunov proof non-positive (the paper's eq:18 relies on it).
+
+Both functions are numba-compiled loops over the k x m entries: they run in every control
+step, where a dozen small numpy calls cost more than the arithmetic.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
-def gamma_times(Gamma: np.ndarray | float, Y: np.ndarray) -> np.ndarray:
-    """``Gamma Y``; a scalar Gamma stands for ``gamma I`` (two k x k products a step saved)."""
-    return Gamma * Y if isinstance(Gamma, float) else Gamma @ Y
-
-
+@njit(cache=True, error_model="numpy")
 def gamma_projection(
-    W: np.ndarray, Y: np.ndarray, Gamma: np.ndarray | float, w_max: float, eps: float
+    W: np.ndarray, Y: np.ndarray, gamma: np.ndarray, w_max: float, eps: float
 ) -> np.ndarray:
-    """``W_dot = Proj_Gamma(W, Y)`` column by column (k x m); Gamma a matrix or gamma of gamma I."""
-    GY = gamma_times(Gamma, Y)
-    GW = gamma_times(Gamma, W)
-    norm2 = np.einsum("ij,ij->j", W, W)
-    f = ((1.0 + eps) * norm2 - w_max**2) / (eps * w_max**2)
-    wGy = np.einsum("ij,ij->j", W, GY)
-    active = (f > 0.0) & (wGy > 0.0)
-    if not np.any(active):
-        return GY
-    wGw = np.einsum("ij,ij->j", W, GW)
-    scale = np.where(active, f * wGy / np.where(active, wGw, 1.0), 0.0)
-    return GY - GW * scale
+    """``W_dot = Proj_Gamma(W, Y)`` column by column (k x m), ``Gamma = diag(gamma)``."""
+    k, m = W.shape
+    out = np.empty((k, m))
+    for j in range(m):
+        norm2 = 0.0
+        wGy = 0.0
+        wGw = 0.0
+        for i in range(k):
+            w = W[i, j]
+            gy = gamma[i] * Y[i, j]
+            out[i, j] = gy
+            norm2 += w * w
+            wGy += w * gy
+            wGw += gamma[i] * w * w
+        f = ((1.0 + eps) * norm2 - w_max**2) / (eps * w_max**2)
+        if f > 0.0 and wGy > 0.0:
+            scale = f * wGy / wGw
+            for i in range(k):
+                out[i, j] -= scale * gamma[i] * W[i, j]
+    return out
 
 
+@njit(cache=True, error_model="numpy")
 def clip_columns(W: np.ndarray, w_max: float) -> np.ndarray:
-    """Radially pull any column with |w_j| > W_max back onto the sphere.
+    """Radially pull any column with |w_j| > W_max back onto the sphere (a new array).
 
     The operator above bounds W in continuous time; an explicit Euler step of size dt can
     still overshoot the sphere by O(dt^2), and this removes that overshoot.
     """
-    norms = np.sqrt(np.einsum("ij,ij->j", W, W))
-    over = norms > w_max
-    if not np.any(over):
-        return W
-    return W * np.where(over, w_max / np.where(over, norms, 1.0), 1.0)
+    k, m = W.shape
+    out = W.copy()
+    for j in range(m):
+        norm2 = 0.0
+        for i in range(k):
+            norm2 += W[i, j] * W[i, j]
+        norm = np.sqrt(norm2)
+        if norm > w_max:
+            for i in range(k):
+                out[i, j] = W[i, j] * (w_max / norm)
+    return out

@@ -70,7 +70,7 @@ finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 def test_projection_keeps_every_column_within_w_max(W, phi, e, w_max, gamma, dt, normalize):
     """From any W (even outside the ball), after a step every column is within W_max."""
     law = AdaptiveLaw(
-        gamma * np.eye(6),
+        gamma,
         np.array([[0.3, 0.1], [0.2, 0.9]]),
         w_max=w_max,
         eps=0.1,
@@ -87,14 +87,14 @@ def test_projection_keeps_every_column_within_w_max(W, phi, e, w_max, gamma, dt,
     Y=arrays(float, (5, 1), elements=finite),
 )
 def test_projection_is_identity_inside_and_never_pushes_outward(W, Y) -> None:
-    Gamma = np.diag([0.5, 1.0, 2.0, 1.0, 0.3])
+    gamma = np.array([0.5, 1.0, 2.0, 1.0, 0.3])  # Gamma = diag(gamma)
     w_max = 10.0
     # well inside the ball (|w| <= sqrt(5) < W_max / sqrt(1.1)): plain Gamma Y
-    np.testing.assert_allclose(gamma_projection(W, Y, Gamma, w_max, 0.1), Gamma @ Y)
+    np.testing.assert_allclose(gamma_projection(W, Y, gamma, w_max, 0.1), gamma[:, None] * Y)
     # on the boundary sphere the projected rate has no outward component
     on = W / max(np.linalg.norm(W), 1e-9) * w_max
     if np.linalg.norm(W) > 1e-6:
-        rate = gamma_projection(on, Y, Gamma, w_max, 0.1)
+        rate = gamma_projection(on, Y, gamma, w_max, 0.1)
         assert float(on[:, 0] @ rate[:, 0]) <= 1e-9 * max(1.0, np.abs(Y).max()) * w_max
 
 
@@ -102,7 +102,7 @@ def test_law_direction_matches_the_lyapunov_derivation() -> None:
     """x ahead of x_rm in rate (e_p > 0, so e^T P B > 0): Delta was under-estimated and
     W^T Phi must grow."""
     rm = design_second_order(A2, B2, omega_n=2.0, zeta=0.5)
-    law = AdaptiveLaw(np.eye(3), rm.PB, w_max=None, normalize=False)
+    law = AdaptiveLaw(1.0, rm.PB, w_max=None, normalize=False)
     phi = np.array([1.0, 0.5, 1.0])
     W = np.zeros((3, 1))
     W1 = law.step(W, phi, np.array([0.0, 0.1]), 0.05)
