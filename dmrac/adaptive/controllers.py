@@ -185,6 +185,7 @@ class _LawController(BaselineController):
             normalize=law.normalize,
         )
         self._phi = np.zeros(k)
+        self.W = self.law.step(self.W, self._phi, np.zeros(self.n), 0.0)  # compiles the law now
 
     def _features(self, z: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -321,6 +322,12 @@ class DMRACController(_LawController):
         self.snapshot = self.trainer.snapshot
         self.view = self.trainer.buffer.view(seq=0)
         self._unconfirmed = _Unconfirmed(buf.p_max, n, m, k)
+        # Compile the feature and kernel-test kernels now: numba holds the GIL while it
+        # compiles (or loads its cache), which must not happen mid-flight in either thread.
+        self._phi = self.snapshot.phi(np.zeros(n))
+        self.snapshot.phi_batch(np.zeros((1, n)))
+        self.view.gamma(self._phi)
+        self._unconfirmed.gamma(self._phi)
         self._seq = 0
         self._submitted_seq = 0
         self._round = 0

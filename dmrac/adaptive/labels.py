@@ -31,6 +31,11 @@ class ModelErrorLabeler:
         self.B_pinv = np.linalg.pinv(self.B)
         self.tau_s = tau_s
         self.reset()
+        n, m = self.B.shape
+        # compile the kernel now (numba), not in the first control step
+        _residual_label(
+            self.B_pinv, self.A, self.B, np.zeros(n), np.zeros(n), np.zeros(m), 1.0, None
+        )
 
     def reset(self) -> None:
         self._x_prev: np.ndarray | None = None
