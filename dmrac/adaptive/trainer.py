@@ -63,7 +63,11 @@ class _Stopped(Exception):
 
 
 def _make_optimizer(name: str, params, lr: float) -> torch.optim.Optimizer:
-    return torch.optim.SGD(params, lr=lr) if name == "sgd" else torch.optim.Adam(params, lr=lr)
+    if name == "sgd":
+        return torch.optim.SGD(params, lr=lr)
+    # torch's fused CPU Adam: one kernel for all parameters instead of a Python loop over
+    # them (the for-loop default made a 100-epoch round ~1.5x slower here)
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def _warm_up(optimizer: str) -> None:
