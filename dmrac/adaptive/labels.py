@@ -32,10 +32,12 @@ class ModelErrorLabeler:
         self.tau_s = tau_s
         self.reset()
         n, m = self.B.shape
-        # compile the kernel now (numba), not in the first control step
-        _residual_label(
-            self.B_pinv, self.A, self.B, np.zeros(n), np.zeros(n), np.zeros(m), 1.0, None
-        )
+        # compile the kernel now (numba), not in the first control step: both variants,
+        # difference quotient and external x_dot
+        for x_dot in (None, np.zeros(n)):
+            _residual_label(
+                self.B_pinv, self.A, self.B, np.zeros(n), np.zeros(n), np.zeros(m), 1.0, x_dot
+            )
 
     def reset(self) -> None:
         self._x_prev: np.ndarray | None = None
