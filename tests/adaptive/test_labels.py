@@ -42,3 +42,22 @@ def test_filter_smooths_noise_on_the_label():
         x = x + dt * (u + delta)
     err = {k: np.sqrt(np.mean((np.array(v[50:]) - delta) ** 2)) for k, v in out.items()}
     assert err["filtered"] < 0.5 * err["raw"], err
+
+
+def test_labels_with_an_external_derivative_and_an_input_z():
+    """With x_dot given (e.g. the EKF's acceleration) the label is taken at x with the
+    command that acted when it was measured; with z given, the input point is z's (its
+    midpoint when the label is a difference quotient)."""
+    A = np.array([[0.0, 1.0], [0.0, -0.5]])
+    B = np.array([[0.0], [2.0]])
+    labeler = ModelErrorLabeler(A, B)
+    x0, x1, u0 = np.array([0.1, 0.2]), np.array([0.12, 0.3]), np.array([0.4])
+    labeler.record(x0, u0, z=np.array([1.0]))
+    x_dot = np.array([0.3, 1.5])
+    z_at, y = labeler.label(x1, 0.05, x_dot=x_dot, z=np.array([3.0]))
+    np.testing.assert_allclose(y, np.linalg.pinv(B) @ (x_dot - A @ x1 - B @ u0))
+    np.testing.assert_array_equal(z_at, [3.0])
+    z_at, y = labeler.label(x1, 0.05, z=np.array([3.0]))
+    x_mid = 0.5 * (x0 + x1)
+    np.testing.assert_allclose(y, np.linalg.pinv(B) @ ((x1 - x0) / 0.05 - A @ x_mid - B @ u0))
+    np.testing.assert_array_equal(z_at, [2.0])
