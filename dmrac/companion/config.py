@@ -51,6 +51,17 @@ CONFIGURATIONS = ("attitude", "position")
 #: practitioner flies instead of an adaptive controller. Only ``pid`` integrates.
 CONTROLLERS = ("baseline", "pid", "mrac", "gpmrac", "dmrac")
 SIGNAL_ACTIONS = ("hold", "land")
+#: what the position configuration's adaptive element may take as its input z, with each
+#: signal's size (NED, SI): ``altitude`` above home [m], the estimated ``velocity`` [m/s],
+#: the trajectory's ``reference_acceleration`` [m/s^2], the tracked ``position_error`` [m]
+#: and ``velocity_error`` [m/s] (p - p_r, v - v_r: the state x itself)
+POSITION_INPUTS: dict[str, int] = {
+    "altitude": 1,
+    "velocity": 3,
+    "reference_acceleration": 3,
+    "position_error": 3,
+    "velocity_error": 3,
+}
 TRAJECTORIES = ("hover", "step", "circle", "figure8", "waypoints")
 
 
@@ -300,12 +311,19 @@ class ControllerConfig(Section):
     """Inner loop: ``configuration`` attitude (the paper's: DMRAC closes roll/pitch/yaw and
     sends body rates + thrust) or position (DMRAC closes the translational loop and sends
     attitude + thrust); ``name`` of the core's controller; ``max_rate_deg_s`` per axis
-    saturates the body-rate command."""
+    saturates the body-rate command.
+
+    ``position_input``: the signals (:data:`POSITION_INPUTS`, in this order) that make the
+    adaptive element's input z in the position configuration (the attitude configuration's
+    z is its state x). The default is the tracked error state x itself: on the paper
+    scenario it tracked best, the flight state (altitude, velocity, reference acceleration)
+    alone worst, and both together in between (docs/results.md)."""
 
     section: ClassVar[str] = "controller"
     configuration: str = "attitude"
     name: str = "baseline"
     max_rate_deg_s: tuple[float, float, float] = (220.0, 220.0, 200.0)
+    position_input: tuple[str, ...] = ("position_error", "velocity_error")
 
     def __post_init__(self) -> None:
         s = self.section
@@ -314,10 +332,31 @@ class ControllerConfig(Section):
         self._set(
             "max_rate_deg_s", vector(f"{s}.max_rate_deg_s", self.max_rate_deg_s, 3, lo=1.0, hi=2000)
         )
+        signals = self.position_input
+        if (
+            not isinstance(signals, list | tuple)
+            or not signals
+            or any(not isinstance(n, str) or n not in POSITION_INPUTS for n in signals)
+            or len(set(signals)) != len(signals)
+        ):
+            raise fail(
+                f"{s}.position_input",
+                f"a list of distinct signals from {list(POSITION_INPUTS)}",
+                signals,
+            )
+        self._set("position_input", tuple(signals))
 
     @property
     def max_rate_rad_s(self) -> tuple[float, float, float]:
         return tuple(math.radians(v) for v in self.max_rate_deg_s)  # type: ignore[return-value]
+
+    @property
+    def adaptive_input_size(self) -> int:
+        """n_z, the size of the adaptive element's input z (6 in the attitude configuration:
+        z = x)."""
+        if self.configuration == "attitude":
+            return 6
+        return sum(POSITION_INPUTS[n] for n in self.position_input)
 
 
 @dataclass(frozen=True)
@@ -434,6 +473,34 @@ class CompanionConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     adaptive: Any = field(default_factory=_adaptive_default)
+
+    def __post_init__(self) -> None:
+        # the adaptive element's per-input settings must fit z, checked here, not mid-flight
+        from dmrac.adaptive.config import broadcast
+
+        n_z = self.controller.adaptive_input_size
+        per_input = {
+            "dmrac": ("network", ("input_offset", "input_scale")),
+            "mrac": ("rbf", ("lower", "upper")),
+            "gpmrac": ("gp", ("length_scale",)),
+        }.get(self.controller.name)
+        if per_input is None:
+            return
+        section, keys = per_input
+        for key in keys:
+            values = getattr(getattr(self.adaptive, section), key)
+            try:
+                broadcast(f"adaptive.{section}.{key}", values, n_z)
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"{exc} (the adaptive input z of the {self.controller.configuration} "
+                    f"configuration has {n_z} values: {self._input_names()})"
+                ) from None
+
+    def _input_names(self) -> str:
+        if self.controller.configuration == "attitude":
+            return "roll, pitch, yaw, p, q, r"
+        return ", ".join(self.controller.position_input)
 
     @classmethod
     def from_dict(cls, data: Any) -> CompanionConfig:

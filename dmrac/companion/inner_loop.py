@@ -18,6 +18,10 @@ same inner loop with the outer loop's integral action, which no other controller
   x = [p - p_r, v - v_r]           position [m] and velocity [m/s] error, NED
   r = 0;  u = acceleration correction [m/s^2]
   A = [[0, I], [0, 0]], B = [[0], [I]]  (double integrator of the error)
+  z                                the adaptive element's input, ``controller.position_input``:
+                                   x (the default) or flight-state signals (altitude, v, a_r)
+                                   that the wind drag and the mass error's share of the
+                                   commanded acceleration depend on
   a_cmd = a_r + D v + u, mapped to attitude + thrust by the outer loop's thrust mapping.
   The reference model is the outer loop's (omega_n, zeta) so both configurations share the
   translational error dynamics.
@@ -30,11 +34,12 @@ and a non-finite command from the adaptive controller is replaced by the baselin
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from dmrac.companion.config import CompanionConfig
+from dmrac.companion.config import POSITION_INPUTS, CompanionConfig
 from dmrac.companion.estimator import NavState
 from dmrac.companion.outer_loop import AttitudeTarget, OuterLoop, ThrustMapping
 from dmrac.companion.rotations import wrap_pi
@@ -60,10 +65,22 @@ class AttitudeCommand:
 Command = RateCommand | AttitudeCommand
 
 
-def _make_core(name: str, A: np.ndarray, B: np.ndarray, adaptive_cfg):
+def _make_core(name: str, A: np.ndarray, B: np.ndarray, adaptive_cfg, n_z: int | None = None):
     from dmrac.adaptive.controllers import make_controller
 
-    return make_controller("baseline" if name == "pid" else name, A, B, adaptive_cfg)
+    return make_controller("baseline" if name == "pid" else name, A, B, adaptive_cfg, n_z=n_z)
+
+
+#: the position configuration's input signals (:data:`POSITION_INPUTS`) from the estimate
+#: and the reference
+_POSITION_SIGNALS: dict[str, Callable[[NavState, Reference], np.ndarray]] = {
+    "altitude": lambda nav, ref: -nav.position_m[2:],
+    "velocity": lambda nav, ref: nav.velocity_m_s,
+    "reference_acceleration": lambda nav, ref: ref.accel_m_s2,
+    "position_error": lambda nav, ref: nav.position_m - ref.position_m,
+    "velocity_error": lambda nav, ref: nav.velocity_m_s - ref.velocity_m_s,
+}
+assert _POSITION_SIGNALS.keys() == POSITION_INPUTS.keys()
 
 
 class _CoreAdapter:
@@ -77,8 +94,10 @@ class _CoreAdapter:
         self.r = np.zeros(core.m)
         self.u = np.zeros(core.m)
 
-    def __call__(self, x: np.ndarray, r: np.ndarray, dt_s: float, t_s: float) -> np.ndarray:
-        u = np.asarray(self.core.step(x, r, dt_s, t_s=t_s), float)
+    def __call__(
+        self, x: np.ndarray, r: np.ndarray, dt_s: float, t_s: float, z: np.ndarray | None = None
+    ) -> np.ndarray:
+        u = np.asarray(self.core.step(x, r, dt_s, t_s=t_s, z=z), float)
         if not np.all(np.isfinite(u)):
             self.fallbacks += 1
             u = -self.core.rm.K @ x + self.core.rm.K_r @ r
@@ -168,7 +187,10 @@ class PositionInnerLoop:
         adaptive = cfg.adaptive.replace(
             reference=dataclasses.replace(cfg.adaptive.reference, omega_n=ol.omega_n, zeta=ol.zeta)
         )
-        self.core = _CoreAdapter(_make_core(cfg.controller.name, A, B, adaptive), None)
+        self.signals = [_POSITION_SIGNALS[n] for n in cfg.controller.position_input]
+        n_z = cfg.controller.adaptive_input_size
+        self.core = _CoreAdapter(_make_core(cfg.controller.name, A, B, adaptive, n_z), None)
+        self.z = np.zeros(n_z)
         self.mapping = ThrustMapping(ol, hover_thrust)
         self.drag = np.array(cfg.vehicle.drag_per_mass_1_s)
         self.target: AttitudeTarget | None = None
@@ -182,13 +204,19 @@ class PositionInnerLoop:
     def reset(self, nav: NavState, ref: Reference) -> None:
         self.core.core.reset(self._state(nav, ref))
 
+    def _input(self, nav: NavState, ref: Reference) -> np.ndarray:
+        return np.concatenate([signal(nav, ref) for signal in self.signals])
+
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> AttitudeCommand:
-        u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s)
+        self.z = self._input(nav, ref)
+        u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s, self.z)
         self.target = self.mapping(ref.accel_m_s2 + self.drag * nav.velocity_m_s + u, ref.yaw_rad)
         return AttitudeCommand(self.target.q_wxyz, self.target.thrust)
 
     def internals(self) -> dict[str, float]:
         out = self.core.internals()
+        for i, v in enumerate(self.z):
+            out[f"ctl_z{i}"] = float(v)
         if self.target is not None:
             for i, v in enumerate(self.target.euler_rad):
                 out[f"att_ref{i}"] = float(v)

@@ -45,6 +45,52 @@ def test_baseline_tracks_in_still_air_after_the_first_lap(plant_link, trajectory
         assert (record.run_dir / name).stat().st_size > 0
 
 
+@pytest.mark.timeout(240)
+def test_position_configuration_trains_on_the_flight_state(plant_link):
+    # the adaptive input z is the configured flight state (altitude, NED velocity), not
+    # the tracking error x: it is what the record shows, what the network takes and what
+    # the trainer's buffer holds
+    plant, cfg = plant_link(
+        scenario="paper",
+        trajectory__name="figure8",
+        trajectory__radius_m=1.5,
+        trajectory__period_s=6.0,
+        trajectory__altitude_m=1.5,
+        trajectory__altitude_swing_m=1.5,
+        trajectory__altitude_period_s=6.0,
+        trajectory__laps=2.0,
+        controller__configuration="position",
+        controller__name="dmrac",
+        controller__position_input=["altitude", "velocity"],
+        adaptive__buffer={"min_points": 8},
+        adaptive__trainer={"epochs": 5, "round_period_s": 1.0},
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    core = controller.loop.core.core
+    record = fly(cfg, scenario="paper", truth=truth_of(plant), controller=controller)
+    assert record.summary["outcome"] == "completed"
+    assert core.net.n == 4
+    steps = np.load(record.run_dir / "steps.npz")
+    col = {str(n): steps["data"][:, i] for i, n in enumerate(steps["names"])}
+    fly_phase = (col["t_s"] >= record.summary["fly_start_s"]) & (
+        col["t_s"] <= record.summary["fly_end_s"]
+    )
+    z = np.column_stack([col[f"ctl_z{i}"] for i in range(4)])[fly_phase]
+    est = np.column_stack([-col["est_p2"], *(col[f"est_v{i}"] for i in range(3))])[fly_phase]
+    assert np.array_equal(z, est)
+    assert core.rounds_published > 0
+    buffered = core.trainer.buffer.X[: core.trainer.buffer.count]
+    assert len(buffered) >= 8
+    # every buffered point is a flight state the controller stepped at (labels sit at the
+    # midpoint of two steps' z), and they span the climb to 2.5 m and more, far outside
+    # the tracking error's range
+    stepped = np.column_stack([col[f"ctl_z{i}"] for i in range(4)])
+    stepped = stepped[np.isfinite(stepped[:, 0])]
+    assert np.all(buffered >= stepped.min(axis=0) - 1e-9)
+    assert np.all(buffered <= stepped.max(axis=0) + 1e-9)
+    assert buffered[:, 0].max() > 2.5
+
+
 def _outgoing(tlog_path, kind):
     """(time_boot_ms or None, msg) of the companion's own messages of ``kind`` in its tlog."""
     log = mavutil.mavlink_connection(str(tlog_path), dialect="common")

@@ -69,6 +69,31 @@ def test_thrust_mapping_hover_tilt_and_thrust_limits():
             {"vehicle": {"hover_thrust": "half"}},
             r"vehicle.hover_thrust: expected a finite number, got 'half'",
         ),
+        (
+            {"controller": {"position_input": ["altitude", "airspeed"]}},
+            r"controller.position_input: expected a list of distinct signals from "
+            r"\['altitude', .*\], got \['altitude', 'airspeed'\]",
+        ),
+        (
+            {
+                "controller": {"configuration": "position", "name": "dmrac"},
+                "adaptive": {"network": {"input_scale": [1.0, 2.0]}},
+            },
+            r"adaptive.network.input_scale: expected 1 or 6 values, got \[1.0, 2.0\] "
+            r"\(the adaptive input z of the position configuration has 6 values: "
+            r"position_error, velocity_error\)",
+        ),
+        (
+            {
+                "controller": {
+                    "configuration": "position",
+                    "name": "gpmrac",
+                    "position_input": ["altitude", "velocity"],
+                },
+                "adaptive": {"gp": {"length_scale": [0.5] * 6}},
+            },
+            r"adaptive.gp.length_scale: expected 1 or 4 values",
+        ),
     ],
 )
 def test_bad_config_values_name_key_and_value(data, match):
