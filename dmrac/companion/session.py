@@ -55,6 +55,13 @@ from dmrac.protocols.mavlink import mavlink2
 
 RESEND_S = 1.0  # commands without the wanted effect are repeated this often
 LANDED_HOLD_S = 1.0  # on-ground evidence must persist this long
+#: touchdown: once the descent's reference has reached the ground and the vehicle is within
+#: this height [m] of it, the thrust is ramped to zero over TOUCHDOWN_RAMP_S [s], level. The
+#: autopilot's land detector wants thrust below 70 % of hover on the ground; a controller
+#: with integral or adaptive action (the heavy vehicle under pid or DMRAC) held hover thrust
+#: there and hopped until the land timeout.
+TOUCHDOWN_HEIGHT_M = 0.5
+TOUCHDOWN_RAMP_S = 1.0
 ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 
@@ -128,6 +135,8 @@ class Session:
         self._segment: Trajectory | None = None
         self._seg_t0 = 0.0
         self._fly_t0 = 0.0
+        self._touchdown: tuple[float, float] | None = None  # (t [s], thrust) at its start
+        self._last_cmd: Command | None = None
         self._ground_down_m = 0.0
         self._t_prev: float | None = None
         self._ms_prev: int | None = None
@@ -321,6 +330,12 @@ class Session:
                 self._enter(Phase.DISARM, t)
                 return self._idle()
             self._timeout(t, s.land_timeout_s, "land", "no touchdown (landed state or rest)")
+            if self._touchdown is None and self._touching_down(t, nav):
+                thrust = 0.0 if self._last_cmd is None else self._last_cmd.thrust
+                self._touchdown = (t, thrust)
+                self._event(t, "touchdown: thrust ramped down")
+            if self._touchdown is not None:
+                return self._ramp_down(t)
             return self._control(t, dt, nav)
         if ph == Phase.DISARM:
             if not self._armed:
@@ -366,6 +381,22 @@ class Session:
         self._landed_since = None
         self._enter(Phase.LAND, t)
 
+    def _touching_down(self, t: float, nav: NavState) -> bool:
+        assert self._segment is not None
+        height_m = self._ground_down_m - float(nav.position_m[2])
+        return t - self._seg_t0 >= self._segment.duration_s and height_m < TOUCHDOWN_HEIGHT_M
+
+    def _ramp_down(self, t: float) -> Command:
+        """Level (yaw held), thrust from its value at touchdown down to zero."""
+        assert self._touchdown is not None
+        self._ref = self._reference(t)
+        t0, thrust = self._touchdown
+        thrust *= max(0.0, 1.0 - (t - t0) / TOUCHDOWN_RAMP_S)
+        if self.controller.loop.configuration == "attitude":
+            return RateCommand(np.zeros(3), thrust)
+        half_yaw = 0.5 * self.trajectory.yaw_rad
+        return AttitudeCommand(np.array([math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]), thrust)
+
     def _on_ground(self, t: float, nav: NavState) -> bool:
         resting = (
             abs(nav.position_m[2] - self._ground_down_m) < 0.15 and abs(nav.velocity_m_s[2]) < 0.2
@@ -390,6 +421,7 @@ class Session:
         try:
             cmd = self.controller.step(nav, self._ref, dt)
             _check_finite(cmd)
+            self._last_cmd = cmd
         except Exception as exc:
             self.link.stop_stream()
             self._event(t, f"control step failed, stream stopped: {exc!r}")
