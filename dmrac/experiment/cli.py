@@ -40,6 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="comma-separated controller settings from the config (default: all, paper first)",
     )
+    parser.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated controllers of the study (default: all; a probe flies fewer)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="fly-phase seconds per run (default: the config's, 30 s with --quick)",
+    )
     parser.add_argument("--config", type=Path, default=None, help="experiment TOML file")
 
 
@@ -115,14 +127,21 @@ def run(args: argparse.Namespace) -> int:
     if seeds < 1 or args.jobs < 1:
         raise UserError("--seeds and --jobs must be at least 1")
     duration = cfg.quick_duration_s if args.quick else cfg.duration_s
+    if args.duration is not None:
+        if not args.duration > 0.0:
+            raise UserError(f"--duration must be positive, got {args.duration}")
+        duration = args.duration
     variants = list(cfg.variants) if args.variants is None else args.variants.split(",")
     unknown = [v for v in variants if v not in cfg.variants]
     if unknown:
         raise UserError(f"unknown variants {unknown}; the config has {list(cfg.variants)}")
+    names = cfg.controllers(
+        None if args.controllers is None else args.controllers.split(","), variants
+    )
     out = Path(args.out or f"runs/experiment-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     os.environ["OPENBLAS_NUM_THREADS"] = "1"  # inherited by the workers
-    specs = cfg.specs(out, seeds, duration, variants)
+    specs = cfg.specs(out, seeds, duration, variants, names)
 
     console = Console(stderr=True)
     wall0 = time.perf_counter()
@@ -151,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     left_out: dict[str, dict[str, int]] = {}
     for variant in variants:
         table, missing = {}, {}
-        for name in experiment_config.CONTROLLERS:
+        for name in names:
             mine = [r for s, r in results if s.variant == variant and s.controller == name]
             table[name] = aggregate([r.metrics for r in mine if flown(r)])
             if any(not flown(r) for r in mine):

@@ -16,7 +16,7 @@ from typing import Any
 
 from dmrac.companion.config import CONFIGURATIONS, CompanionConfig
 from dmrac.configtools import integer, merge, number, read_toml
-from dmrac.errors import ConfigError
+from dmrac.errors import ConfigError, UserError
 from dmrac.experiment.flight import FlightSpec
 
 DEFAULT_CONFIG = Path(__file__).with_name("paper.toml")
@@ -48,6 +48,10 @@ CONTROLLERS: dict[str, Role] = {
 }
 TRAINERS = ("dmrac", "dmrac_dmrgen", "dmrac_position")
 FROZEN = "dmrac_frozen_circle"
+#: relative wall time of a run by controller, for longest-first scheduling: in lockstep a
+#: training run waits for each round at its simulated due time, so the trainers take 5-10x
+#: the others (docs/results.md, runs.json ``wall_s``); a frozen run waits for its trainer
+RUN_COST: dict[str, float] = {name: 8.0 if name in TRAINERS else 1.0 for name in CONTROLLERS}
 
 
 @dataclass(frozen=True)
@@ -130,15 +134,39 @@ class ExperimentConfig:
         )
         return merge(merge(self.companion, variant_cfg), run)
 
+    def controllers(self, selection: list[str] | None, variants: list[str]) -> list[str]:
+        """The study's controllers, or those of ``selection`` (a probe) in the study's order;
+        the frozen run needs each variant's ``frozen_from`` trainer beside it."""
+        if selection is None:
+            return list(CONTROLLERS)
+        unknown = [n for n in selection if n not in CONTROLLERS]
+        if unknown:
+            raise UserError(f"unknown controllers {unknown}; the study has {list(CONTROLLERS)}")
+        if FROZEN in selection:
+            for variant in variants:
+                if self.frozen_from[variant] not in selection:
+                    raise UserError(
+                        f"{FROZEN} flies the network of {self.frozen_from[variant]!r} "
+                        f"(variant {variant}): add it to the controllers"
+                    )
+        return [n for n in CONTROLLERS if n in selection]
+
     def specs(
-        self, out: Path, seeds: int, duration_s: float, variants: list[str]
+        self,
+        out: Path,
+        seeds: int,
+        duration_s: float,
+        variants: list[str],
+        names: list[str] | None = None,
     ) -> list[FlightSpec]:
-        """Every run, trainers before the frozen runs that need their checkpoints."""
+        """Every run (of ``names``, default all), longest first (:data:`RUN_COST`), so that
+        the last runs to finish on a pool are short ones; a frozen run waits for its trainer."""
         specs: list[FlightSpec] = []
         for variant in variants:
             for seed in range(seeds):
                 trainer = self.frozen_from[variant]
-                for name, role in CONTROLLERS.items():
+                for name in names or CONTROLLERS:
+                    role = CONTROLLERS[name]
                     run_dir = out / "runs" / variant / f"seed{seed}" / name
                     specs.append(
                         FlightSpec(
@@ -156,7 +184,7 @@ class ExperimentConfig:
                             checkpoint_out=run_dir / "dnn.pt" if name == trainer else None,
                         )
                     )
-        return specs
+        return sorted(specs, key=lambda s: -RUN_COST[s.controller])
 
 
 def load(path: Path | None = None) -> ExperimentConfig:

@@ -3,8 +3,10 @@
 A :class:`FlightSpec` is plain data (it crosses a process boundary); :func:`fly_one` starts
 the plant in a thread of the calling process on a free port, flies the companion with
 :func:`dmrac.companion.runner.fly`, and returns the run's metrics computed from the plant's
-TRUE states. A DMRAC run can leave a checkpoint of its network (``checkpoint_out``) and its
-per-round losses (``rounds.json``); a frozen run starts from ``checkpoint_in``.
+TRUE states. A DMRAC run can leave a checkpoint of its network (``checkpoint_out``), taken
+at the end of the fly phase so that the frozen run flies what the figure-8 taught (not the
+landing), and its per-round losses (``rounds.json``); a frozen run starts from
+``checkpoint_in``.
 """
 
 from __future__ import annotations
@@ -107,6 +109,7 @@ def fly_one(spec: FlightSpec) -> FlightResult:
     from dmrac.companion.config import CompanionConfig
     from dmrac.companion.inner_loop import FlightController
     from dmrac.companion.runner import fly
+    from dmrac.companion.session import Phase
     from dmrac.experiment.metrics import run_metrics
     from dmrac.plant_sitl.model import TRUTH_COLUMNS
 
@@ -122,12 +125,21 @@ def fly_one(spec: FlightSpec) -> FlightResult:
         if spec.checkpoint_in is not None:
             load_checkpoint(spec.checkpoint_in, core)
         error = None
+        checkpointed = False
+
+        def on_step(phase: Phase, t_s: float, error_m: float) -> None:
+            nonlocal checkpointed
+            if spec.checkpoint_out is not None and not checkpointed and phase == Phase.LAND:
+                save_checkpoint(spec.checkpoint_out, core)
+                checkpointed = True
+
         try:
             fly(
                 cfg,
                 spec.run_dir,
                 scenario=spec.scenario,
                 truth=lambda: (list(TRUTH_COLUMNS), plant.truth()),
+                on_step=on_step,
                 controller=controller,
                 metrics_skip_s=spec.metrics_skip_s,
             )
@@ -136,7 +148,7 @@ def fly_one(spec: FlightSpec) -> FlightResult:
     finally:
         plant.stop()
     summary = json.loads((spec.run_dir / "summary.json").read_text())
-    if spec.checkpoint_out is not None:
+    if spec.checkpoint_out is not None and not checkpointed:  # the fly phase did not end
         save_checkpoint(spec.checkpoint_out, core)
     learning = _learning(core)
     if hasattr(core, "round_log"):

@@ -72,6 +72,12 @@ def test_the_study_config_builds_every_run():
     traj = by[("tuned", 0, "dmrac")].companion["trajectory"]
     assert (traj["radius_m"], traj["period_s"], traj["laps"] * traj["period_s"]) == (3, 12, 150)
     assert (traj["altitude_m"], traj["altitude_swing_m"], traj["altitude_period_s"]) == (2, 4, 30)
+    # longest first: every training run is queued before any other, so the pool's tail is
+    # short runs, not a lone DMRAC run
+    trains = [s.controller in ec.TRAINERS for s in specs]
+    assert trains == sorted(trains, reverse=True)
+    probe = cfg.controllers(["dmrac_frozen_circle", "dmrac_position", "baseline"], ["tuned"])
+    assert probe == ["baseline", "dmrac_position", "dmrac_frozen_circle"]
     paper = by[("paper", 0, "dmrac")].companion["adaptive"]
     assert paper["reference"] == {"omega_n": [4.0], "zeta": [0.5]}
     assert paper["trainer"]["optimizer"] == "sgd" and paper["trainer"]["lr"] == 0.01
@@ -105,7 +111,17 @@ def test_bad_experiment_configs_are_rejected():
         ec.ExperimentConfig.from_dict(data)
 
 
-@pytest.mark.parametrize("argv", [["--seeds", "0"], ["--jobs", "0"], ["--variants", "paper,nope"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--seeds", "0"],
+        ["--jobs", "0"],
+        ["--variants", "paper,nope"],
+        ["--controllers", "baseline,nope"],
+        ["--controllers", "baseline,dmrac_frozen_circle"],  # without the run it flies from
+        ["--duration", "0"],
+    ],
+)
 def test_cli_rejects_bad_arguments_before_flying(argv, tmp_path, capsys):
     from dmrac.cli import main
 
