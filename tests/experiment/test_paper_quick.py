@@ -72,11 +72,8 @@ def test_frozen_network_retains_what_it_learned(quick):
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 5's bound; measured 1.4-1.6 m on the quick run, 2.1 m at 150 s (docs/results.md)",
-)
 def test_frozen_run_max_error_under_1m(quick):
+    # issue 5's bound on the retention circle
     _, out = quick
     table = _table(out, BEST_DMRAC[0])
     assert table["dmrac_frozen_circle"]["max_position_error_m"]["mean"] < 1.0
