@@ -121,9 +121,11 @@ class BaselineController:
     ) -> np.ndarray:
         """One control step at state ``x``, command ``r`` and adaptive input ``z`` (default
         x; n_z values); returns u (m)."""
-        x = np.asarray(x, dtype=float)
+        # own contiguous, writable float64 copies: the compiled kernels were built for
+        # exactly these array types, and another layout would compile anew mid-flight
+        x = np.array(x, dtype=float)
         r = np.asarray(r, dtype=float)
-        z_in = None if z is None else np.asarray(z, dtype=float)
+        z_in = None if z is None else np.array(z, dtype=float)
         self.t_s = t_s if t_s is not None else (0.0 if self.t_s is None else self.t_s + dt)
         self.e = x - self.x_rm
         if self.uses_model_error_labels:

@@ -56,7 +56,7 @@ class ModelErrorLabeler:
         None on the first step."""
         if self._x_prev is None or self._u_prev is None:
             return None
-        x_dot = None if x_dot is None else np.asarray(x_dot, dtype=float)
+        x_dot = None if x_dot is None else np.array(x_dot, dtype=float)  # see controllers.step
         x_at, y = _residual_label(
             self.B_pinv, self.A, self.B, self._x_prev, x, self._u_prev, dt, x_dot
         )

@@ -199,3 +199,25 @@ def test_adaptive_input_z_other_than_the_state(name: str) -> None:
             assert np.sqrt(np.mean((fit - true) ** 2)) / np.sqrt(np.mean(true**2)) < 0.2
     finally:
         controller.close()
+
+
+def test_inputs_of_any_layout_reuse_the_compiled_step() -> None:
+    """A strided, read-only or float32 state takes the same compiled kernels as the ones
+    built with the controller (a new specialisation would compile inside a flight)."""
+    A, B = _attitude_model()
+    controller = make_controller(
+        "dmrac", A, B, AdaptiveConfig.paper().replace(trainer=TrainerConfig(lockstep=False))
+    )
+    try:
+        from dmrac.adaptive.law import _euler_step
+        from dmrac.adaptive.network import _features
+
+        compiled = (len(_features.signatures), len(_euler_step.signatures))
+        frozen = np.full(6, 0.1)
+        frozen.setflags(write=False)
+        states = [np.zeros((6, 2))[:, 0], frozen, np.full(6, 0.2, dtype=np.float32)]
+        for i, x in enumerate(states):
+            controller.step(x, np.zeros(3), 0.05, t_s=0.05 * i)
+        assert (len(_features.signatures), len(_euler_step.signatures)) == compiled
+    finally:
+        controller.close()
