@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controllers",
         default=None,
-        help="comma-separated controllers of the study (default: all; a probe flies fewer)",
+        help="comma-separated controllers (default: the study's; a probe flies fewer; "
+        "mrac_position, gpmrac_position: the baselines in the position configuration)",
     )
     parser.add_argument(
         "--duration",

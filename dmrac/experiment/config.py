@@ -46,12 +46,19 @@ CONTROLLERS: dict[str, Role] = {
     "dmrac_position": Role("dmrac", configuration="position", label="model_error"),
     "dmrac_frozen_circle": Role("dmrac", frozen=True),
 }
+#: like-for-like comparisons outside the study, flown only when ``--controllers`` names
+#: them (docs/results.md): MRAC and GP-MRAC in the configuration of the better DMRAC
+SUPPLEMENTARY: dict[str, Role] = {
+    "mrac_position": Role("mrac", configuration="position"),
+    "gpmrac_position": Role("gpmrac", configuration="position"),
+}
+ROLES: dict[str, Role] = {**CONTROLLERS, **SUPPLEMENTARY}
 TRAINERS = ("dmrac", "dmrac_dmrgen", "dmrac_position")
 FROZEN = "dmrac_frozen_circle"
 #: relative wall time of a run by controller, for longest-first scheduling: in lockstep a
 #: training run waits for each round at its simulated due time, so the trainers take 5-10x
 #: the others (docs/results.md, runs.json ``wall_s``); a frozen run waits for its trainer
-RUN_COST: dict[str, float] = {name: 8.0 if name in TRAINERS else 1.0 for name in CONTROLLERS}
+RUN_COST: dict[str, float] = {name: 8.0 if name in TRAINERS else 1.0 for name in ROLES}
 
 
 @dataclass(frozen=True)
@@ -108,7 +115,7 @@ class ExperimentConfig:
                     f"got {trainer!r}"
                 )
         for variant in cfg.variants:  # validate every run's companion config once, here
-            for name in CONTROLLERS:
+            for name in ROLES:
                 CompanionConfig.from_dict(cfg.companion_dict(variant, name, cfg.duration_s, 0))
         return cfg
 
@@ -116,7 +123,7 @@ class ExperimentConfig:
         self, variant: str, name: str, duration_s: float, seed: int
     ) -> dict[str, Any]:
         """The companion config (as a dict) of controller ``name`` in ``variant``."""
-        role = CONTROLLERS[name]
+        role = ROLES[name]
         if role.frozen:
             role = replace(CONTROLLERS[self.frozen_from[variant]], frozen=True)
         trajectory = self.retention if role.frozen else self.training
@@ -139,9 +146,12 @@ class ExperimentConfig:
         the frozen run needs each variant's ``frozen_from`` trainer beside it."""
         if selection is None:
             return list(CONTROLLERS)
-        unknown = [n for n in selection if n not in CONTROLLERS]
+        unknown = [n for n in selection if n not in ROLES]
         if unknown:
-            raise UserError(f"unknown controllers {unknown}; the study has {list(CONTROLLERS)}")
+            raise UserError(
+                f"unknown controllers {unknown}; the study has {list(CONTROLLERS)}, "
+                f"and {list(SUPPLEMENTARY)} on request"
+            )
         if FROZEN in selection:
             for variant in variants:
                 if self.frozen_from[variant] not in selection:
@@ -149,7 +159,7 @@ class ExperimentConfig:
                         f"{FROZEN} flies the network of {self.frozen_from[variant]!r} "
                         f"(variant {variant}): add it to the controllers"
                     )
-        return [n for n in CONTROLLERS if n in selection]
+        return [n for n in ROLES if n in selection]
 
     def specs(
         self,
@@ -166,7 +176,7 @@ class ExperimentConfig:
             for seed in range(seeds):
                 trainer = self.frozen_from[variant]
                 for name in names or CONTROLLERS:
-                    role = CONTROLLERS[name]
+                    role = ROLES[name]
                     run_dir = out / "runs" / variant / f"seed{seed}" / name
                     specs.append(
                         FlightSpec(

@@ -11,7 +11,7 @@ from scipy import stats
 
 from dmrac.companion.config import CompanionConfig
 from dmrac.companion.inner_loop import FlightController
-from dmrac.errors import ConfigError
+from dmrac.errors import ConfigError, UserError
 from dmrac.experiment import config as ec
 from dmrac.experiment.metrics import mean_ci95, run_metrics
 from dmrac.plant_sitl.model import TRUTH_COLUMNS
@@ -128,3 +128,23 @@ def test_cli_rejects_bad_arguments_before_flying(argv, tmp_path, capsys):
     assert main(["experiment", "paper", "--out", str(tmp_path / "out"), *argv]) == 2
     assert "error" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_supplementary_baselines_fly_the_position_configuration_on_request():
+    cfg = ec.load()
+    assert cfg.controllers(None, ["tuned"]) == list(ec.CONTROLLERS)
+    names = cfg.controllers(["gpmrac_position", "dmrac_position", "mrac_position"], ["tuned"])
+    assert names == ["dmrac_position", "mrac_position", "gpmrac_position"]
+    specs = {s.controller: s for s in cfg.specs(Path("/tmp/x"), 1, 150.0, ["tuned"], names)}
+    for name, controller in (("mrac_position", "mrac"), ("gpmrac_position", "gpmrac")):
+        assert specs[name].companion["controller"] == {
+            "name": controller,
+            "configuration": "position",
+        }
+        # the same position-configuration settings as dmrac_position
+        assert (
+            specs[name].companion["adaptive"]["law"]
+            == specs["dmrac_position"].companion["adaptive"]["law"]
+        )
+    with pytest.raises(UserError, match="mrac_position"):
+        cfg.controllers(["lqr"], ["tuned"])
