@@ -4,8 +4,8 @@ Symbols (paper Sec. III-V, DESIGN.md signs):
   x, r, u     state (n), command, control (m); plant ``x_dot = A x + B (u + Delta(z))``
   z           the state the uncertainty depends on (n_z), the adaptive element's input;
               ``z = x`` unless the caller passes it (the companion's position configuration
-              tracks an error state x but the wind and mass forces depend on the flight
-              state z: altitude and velocity)
+              can feed it flight-state signals, e.g. altitude and velocity, while x is
+              the tracking error: ``controller.position_input``)
   x_rm        reference-model state, ``x_rm_dot = A_rm x_rm + B_rm r`` (discretised exactly)
   e           ``x - x_rm``
   u           ``-K x + K_r r - nu_ad``
