@@ -81,6 +81,8 @@ _POSITION_SIGNALS: dict[str, Callable[[NavState, Reference], np.ndarray]] = {
     "velocity_error": lambda nav, ref: nav.velocity_m_s - ref.velocity_m_s,
 }
 assert _POSITION_SIGNALS.keys() == POSITION_INPUTS.keys()
+#: the position configuration's state x, as signals
+_STATE = ("position_error", "velocity_error")
 
 
 class _CoreAdapter:
@@ -187,35 +189,33 @@ class PositionInnerLoop:
         adaptive = cfg.adaptive.replace(
             reference=dataclasses.replace(cfg.adaptive.reference, omega_n=ol.omega_n, zeta=ol.zeta)
         )
-        self.signals = [_POSITION_SIGNALS[n] for n in cfg.controller.position_input]
+        # z = x (the default input) is not passed on: the core then needs no second copy
+        inputs = cfg.controller.position_input
+        self.signals = None if inputs == _STATE else [_POSITION_SIGNALS[n] for n in inputs]
         n_z = cfg.controller.adaptive_input_size
         self.core = _CoreAdapter(_make_core(cfg.controller.name, A, B, adaptive, n_z), None)
-        self.z = np.zeros(n_z)
+        self.z: np.ndarray | None = None
         self.mapping = ThrustMapping(ol, hover_thrust)
         self.drag = np.array(cfg.vehicle.drag_per_mass_1_s)
         self.target: AttitudeTarget | None = None
 
     @staticmethod
     def _state(nav: NavState, ref: Reference) -> np.ndarray:
-        return np.concatenate(
-            [nav.position_m - ref.position_m, nav.velocity_m_s - ref.velocity_m_s]
-        )
+        return np.concatenate([_POSITION_SIGNALS[n](nav, ref) for n in _STATE])
 
     def reset(self, nav: NavState, ref: Reference) -> None:
         self.core.core.reset(self._state(nav, ref))
 
-    def _input(self, nav: NavState, ref: Reference) -> np.ndarray:
-        return np.concatenate([signal(nav, ref) for signal in self.signals])
-
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> AttitudeCommand:
-        self.z = self._input(nav, ref)
+        if self.signals is not None:
+            self.z = np.concatenate([signal(nav, ref) for signal in self.signals])
         u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s, self.z)
         self.target = self.mapping(ref.accel_m_s2 + self.drag * nav.velocity_m_s + u, ref.yaw_rad)
         return AttitudeCommand(self.target.q_wxyz, self.target.thrust)
 
     def internals(self) -> dict[str, float]:
         out = self.core.internals()
-        for i, v in enumerate(self.z):
+        for i, v in enumerate(() if self.z is None else self.z):
             out[f"ctl_z{i}"] = float(v)
         if self.target is not None:
             for i, v in enumerate(self.target.euler_rad):
