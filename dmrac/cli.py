@@ -17,11 +17,20 @@ from dmrac.errors import UserError
 
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "sitl": ("dmrac.plant_sitl.cli", "start the SITL plant (PX4-like autopilot + quadrotor)"),
+    "sitl": ("dmrac.plant_sitl.cli", "start the SITL plant (PX4 or ArduCopter + quadrotor)"),
     "fly": ("dmrac.companion.cli", "fly a trajectory against an autopilot at a connection URL"),
+    "preflight": (
+        "dmrac.companion.preflight.cli",
+        "read-only checks of the autopilot, the link and this computer before a flight",
+    ),
+    "report": ("dmrac.companion.report", "rebuild a run directory's summary and plots"),
     "demo": ("dmrac.demo", "plant + companion closed loop on the embedded defaults, with plots"),
-    "experiment": ("dmrac.experiment", "reproduce the paper's quadrotor study"),
+    "experiment": (
+        "dmrac.experiment",
+        "the quadrotor studies: paper, study, tune, robustness (impairments to failure)",
+    ),
     "bench": ("dmrac.bench.cli", "run the performance benchmarks"),
+    "autopilot": ("dmrac.realsitl.cli", "build, find and start real PX4 / ArduCopter SITL"),
 }
 
 

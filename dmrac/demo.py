@@ -2,7 +2,7 @@
 
 The plant runs in lockstep on the ``default`` scenario (TRUE = NOMINAL vehicle, light 3 m/s
 wind, default noise); the companion flies a figure-8 with the DMRAC inner loop (the core's
-``dmrac`` controller), lands, and leaves a run directory with the record of DESIGN.md, the
+``dmrac`` controller), lands, and leaves a run directory with the companion's record, the
 plant's own record under ``plant/``, a ``summary.json`` whose errors come from the plant's
 TRUE states, and PNG plots. A live display shows the flight phase and the error.
 """
@@ -10,8 +10,9 @@ TRUE states, and PNG plots. A live display shows the flight phase and the error.
 from __future__ import annotations
 
 import argparse
-import socket
 from pathlib import Path
+
+from dmrac.net import free_udp_port
 
 SCENARIO = "default"
 TRAJECTORY = "figure8"
@@ -25,29 +26,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.live import Live
     from rich.text import Text
 
-    from dmrac.companion.config import CompanionConfig
+    from dmrac.companion.config import LOCKSTEP_PLANT, CompanionConfig
     from dmrac.companion.record import new_run_dir
     from dmrac.companion.runner import fly
     from dmrac.plant_sitl import Plant, load_scenario
     from dmrac.plant_sitl.model import TRUTH_COLUMNS
 
-    base = CompanionConfig()
+    base = CompanionConfig.from_dict(LOCKSTEP_PLANT)
     cfg = base.with_values(
         trajectory__name=TRAJECTORY, controller__name=args.controller, record__out_dir=args.out
     )
     run_dir = new_run_dir(Path(args.out), f"demo-{cfg.controller.name}-{TRAJECTORY}")
-    port = _free_port()
+    port = free_udp_port()
     plant = Plant(
         load_scenario(SCENARIO),
         links=[f"udpin://127.0.0.1:{port}"],
@@ -71,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                 cfg,
                 run_dir,
                 scenario=SCENARIO,
-                truth=lambda: (list(TRUTH_COLUMNS), plant.truth()),
+                truth=lambda: (list(TRUTH_COLUMNS), plant.truth(local_frame=True)),
                 on_step=on_step,
                 metrics_skip_s=cfg.trajectory.period_s,
             )
@@ -82,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         f"{s['outcome']}: {s['controller']} on {s['trajectory']} ({SCENARIO} scenario), "
         f"RMS position error {s['rms_position_error_m']:.3f} m, "
         f"max {s['max_position_error_m']:.3f} m, "
-        f"RMS attitude error {s['rms_attitude_error_rad']:.4f} rad (from the plant's truth)\n"
+        f"RMS attitude angle to target {s['rms_attitude_angle_to_target_rad']:.4f} rad "
+        "(from the plant's truth)\n"
         f"record: {record.run_dir}"
     )
     return 0 if s["outcome"] == "completed" else 1

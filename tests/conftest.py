@@ -1,10 +1,50 @@
-"""Shared fixtures: free UDP ports, a plant factory and pymavlink clients of it."""
+"""Shared fixtures over tests/support.py: free UDP ports, a plant factory and pymavlink
+clients of it; the summary lines tests report (``tests.support.SUMMARY_KEY`` on a
+report's user_properties), printed at the end of the run, also from pytest-xdist's workers.
+
+The suite runs with one thread in every BLAS pool (numpy's and scipy's OpenBLAS) and in
+OpenMP (torch), as the companion does: on a shared 2-core machine OpenBLAS's pool makes
+small eigh/matmul calls slower at random. The pools read these variables when their
+library loads, so they are set here, before this file's imports load numpy (pytest's own
+plugins do not); subprocesses of the tests inherit them.
+"""
 
 from __future__ import annotations
 
-import pytest
+import os
 
-from tests.plant.client import Client, free_udp_port, plant_port
+for _pool in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ[_pool] = "1"
+
+import pytest  # noqa: E402
+
+from tests.support import (  # noqa: E402
+    SUMMARY_KEY,
+    Client,
+    free_udp_port,
+    make_plant,
+    plant_port,
+)
+
+#: section -> line name -> (text, loud): what the reports carried
+_SUMMARY: dict[str, dict[str, tuple[str, bool]]] = {}
+
+
+def pytest_runtest_logreport(report):
+    for key, value in report.user_properties:
+        if key == SUMMARY_KEY:
+            section, name, text, loud = value
+            _SUMMARY.setdefault(section, {})[name] = (text, loud)
+
+
+def pytest_terminal_summary(terminalreporter):
+    for section, lines in _SUMMARY.items():
+        terminalreporter.section(section)
+        for text, loud in lines.values():
+            if loud:
+                terminalreporter.write_sep("!", text, red=True)
+            else:
+                terminalreporter.write_line(text)
 
 
 @pytest.fixture
@@ -15,27 +55,16 @@ def free_port():
 
 @pytest.fixture
 def plant():
-    """``plant(scenario="calm", overrides=None, clock="lockstep", ...)`` -> a started Plant.
+    """``plant(scenario="calm", overrides=None, clock="lockstep", ..., autopilot=None)`` -> a
+    started Plant (the arguments of :func:`tests.support.make_plant`).
 
     It listens on ``udpin://127.0.0.1:<free port>`` unless ``links`` is given, and is
     stopped (and checked to have run without error) at the end of the test.
     """
-    from dmrac.plant_sitl import Plant, load_scenario
-
     started = []
 
-    def make(
-        scenario: str = "calm",
-        overrides: dict | None = None,
-        clock: str = "lockstep",
-        speed: float = 1.0,
-        seed: int = 0,
-        run_dir=None,
-        links: list[str] | None = None,
-    ):
-        cfg = load_scenario(scenario, overrides=overrides)
-        links = links or [f"udpin://127.0.0.1:{free_udp_port()}"]
-        p = Plant(cfg, links=links, clock=clock, speed=speed, seed=seed, run_dir=run_dir)
+    def make(*args, **kwargs):
+        p = make_plant(*args, **kwargs)
         started.append(p.start())
         return p
 

@@ -13,8 +13,8 @@ Keeping the search off the control path: the control step runs only the kernel t
 immutable :class:`BufferView` (one k-vector dot per stored point: a few us), and queues the
 accepted candidates. :class:`FeatureBuffer` itself belongs to the trainer thread, which
 inserts the queued candidates in a batch at the start of each training round. There the
-replacement search is also cheap: instead of |B| SVDs of the |B| x k matrix (about 0.7 s per
-insertion for 250 x 101), it
+replacement search is also cheap: instead of |B| SVDs of the |B| x k matrix per insertion,
+it
 
 1. eigen-decomposes the Gram matrix ``G = X^T X = V diag(lambda) V^T`` once (k x k);
 2. screens every swap j by the Rayleigh-Ritz value of ``G + Phi Phi^T - Phi_j Phi_j^T`` on the
@@ -110,9 +110,16 @@ class FeatureBuffer:
         *,
         screen: int = 8,
         verify: int = 4,
+        replacement: str = "svd_max",
+        seed: int = 0,
     ) -> None:
+        """``replacement``: ``svd_max`` (above), ``fifo`` (the oldest stored point goes) or
+        ``random`` (a uniformly drawn one, seeded by ``seed``): the ablations' buffer rules."""
         self.p_max, self.zeta_tol = p_max, zeta_tol
         self.screen, self.verify = screen, verify
+        self.replacement = replacement
+        self._oldest = 0  # fifo: the slot written longest ago
+        self._rng = np.random.default_rng(seed)
         self.X = np.zeros((p_max, n))
         self.Y = np.zeros((p_max, m))
         self.Phi = np.zeros((p_max, k))
@@ -123,6 +130,11 @@ class FeatureBuffer:
     @property
     def full(self) -> bool:
         return self.count == self.p_max
+
+    @property
+    def states(self) -> np.ndarray:
+        """The stored inputs x_p (|B| x n), a view: read it only while no round runs."""
+        return self.X[: self.count]
 
     def sigma_min(self) -> float:
         return sigma_min(self.Phi[: self.count])
@@ -139,7 +151,7 @@ class FeatureBuffer:
             self.count += 1
             outcome: Outcome = "added"
         else:
-            j = self._best_swap(phi)
+            j = self._victim(phi)
             if j is None:
                 self.dropped += 1
                 return "dropped"
@@ -158,6 +170,15 @@ class FeatureBuffer:
         phi.setflags(write=False)
         norm2.setflags(write=False)
         return BufferView(phi=phi, norm2=norm2, seq=seq)
+
+    def _victim(self, phi: np.ndarray) -> int | None:
+        """The stored point ``phi`` replaces under the buffer's rule (None: dropped)."""
+        if self.replacement == "fifo":
+            j, self._oldest = self._oldest, (self._oldest + 1) % self.p_max
+            return j
+        if self.replacement == "random":
+            return int(self._rng.integers(self.p_max))
+        return self._best_swap(phi)
 
     def _best_swap(self, phi: np.ndarray) -> int | None:
         """Index whose replacement by ``phi`` maximises sigma_min, if that raises it.

@@ -8,22 +8,28 @@ math modules trust their inputs.
 ``AdaptiveConfig.paper()`` gives the paper's numbers (Joshi & Chowdhary, Sec. VI): DNN 200-100
 tanh, ``Gamma = 0.5 I``, ``eta = 0.01``, ``p_max = 250``, ``zeta_tol = 0.2``, 100 epochs per
 round, reference model ``omega_n = 4 rad/s``, ``zeta = 0.5``, ``dt = 0.05 s``. The default
-label is ``model_error`` (see DESIGN.md, "Labels for the DNN"); ``label="dmrgen"`` is the
-paper's.
+label is ``model_error`` (concurrent learning's ``B^+ (x_dot_hat - A x - B u)``, which
+measures Delta itself, :mod:`dmrac.adaptive.labels`); ``label="dmrgen"`` is the paper's
+``W^T Phi``, which without persistent excitation need not converge to Delta.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from dmrac.configtools import Section, choice, fail, flag, integer, number, table, vector
+from dmrac.configtools import Section, Sections, Spec, fail, integer, param
 from dmrac.errors import ConfigError
 
 LABELS = ("model_error", "dmrgen")
 ACTIVATIONS = ("tanh", "relu", "sigmoid")
 OPTIMIZERS = ("sgd", "adam")
+#: which stored point a new one replaces when B is full (``buffer.replacement``)
+REPLACEMENTS = ("svd_max", "fifo", "random")
+#: what W becomes when a round publishes new features (``law.publish``)
+PUBLISH_RULES = ("reset", "carry", "refit")
+#: where a default comes from: Joshi & Chowdhary, Sec. VI
+PAPER = "the paper (Sec. VI)"
 
 
 @dataclass(frozen=True)
@@ -35,20 +41,11 @@ class ReferenceConfig(Section):
     """
 
     section: ClassVar[str] = "adaptive.reference"
-    omega_n: tuple[float, ...] = (4.0,)
-    zeta: tuple[float, ...] = (0.5,)
-    q: float = 1.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(
-            self,
-            "omega_n",
-            vector(f"{self.section}.omega_n", self.omega_n, scalar=True, positive=True),
-        )
-        object.__setattr__(
-            self, "zeta", vector(f"{self.section}.zeta", self.zeta, scalar=True, positive=True)
-        )
-        object.__setattr__(self, "q", number(f"{self.section}.q", self.q, positive=True))
+    omega_n: tuple[float, ...] = param(
+        (4.0,), scalar=True, positive=True, unit="rad/s", source=PAPER
+    )
+    zeta: tuple[float, ...] = param((0.5,), scalar=True, positive=True, source=PAPER)
+    q: float = param(1.0, positive=True)
 
 
 @dataclass(frozen=True)
@@ -58,28 +55,31 @@ class LawConfig(Section):
     ``gamma``: ``Gamma = gamma I`` [-]; ``w_max``: radius of each column of W;
     ``projection_eps``: width of the smooth projection's boundary layer (fraction);
     ``normalize``: divide the law by ``1 + Phi^T Phi``; ``nu_max``: saturation of each
-    component of ``nu_ad`` [units of u].
+    component of ``nu_ad`` [units of u]; ``publish`` (DMRAC): at a publish W is ``reset`` to
+    the trained last layer theta_n, ``carry``-ed over unchanged, or ``refit`` by ridge least
+    squares of the buffer's labels on its new features.
     """
 
     section: ClassVar[str] = "adaptive.law"
-    gamma: float = 0.5
-    w_max: float = 10.0
-    projection: bool = True
-    projection_eps: float = 0.1
-    normalize: bool = True
-    nu_max: float = 10.0
+    gamma: float = param(0.5, positive=True, source=PAPER)
+    w_max: float = param(10.0, positive=True)
+    projection: bool = param(True)
+    projection_eps: float = param(0.1, positive=True, doc="below 1")
+    normalize: bool = param(True)
+    nu_max: float = param(10.0, positive=True, unit="units of u")
+    publish: str = param("reset", choices=PUBLISH_RULES)
 
-    def __post_init__(self) -> None:
-        s = self.section
-        object.__setattr__(self, "gamma", number(f"{s}.gamma", self.gamma, positive=True))
-        object.__setattr__(self, "w_max", number(f"{s}.w_max", self.w_max, positive=True))
-        flag(f"{s}.projection", self.projection)
-        eps = number(f"{s}.projection_eps", self.projection_eps, positive=True)
-        if eps >= 1.0:
-            raise fail(f"{s}.projection_eps", "a number in (0, 1)", eps)
-        object.__setattr__(self, "projection_eps", eps)
-        flag(f"{s}.normalize", self.normalize)
-        object.__setattr__(self, "nu_max", number(f"{s}.nu_max", self.nu_max, positive=True))
+    def check(self) -> None:
+        if self.projection_eps >= 1.0:
+            raise fail(f"{self.section}.projection_eps", "a number in (0, 1)", self.projection_eps)
+
+
+def _layer_sizes(key: str, value: Any, spec: Spec) -> tuple[int, ...]:
+    """One hidden layer size or a non-empty list of them, each an integer >= 1."""
+    sizes = value if isinstance(value, list | tuple) else [value]
+    if not sizes:
+        raise fail(key, "at least one hidden layer size", value)
+    return tuple(integer(f"{key}[{i}]", h, lo=1) for i, h in enumerate(sizes))
 
 
 @dataclass(frozen=True)
@@ -91,51 +91,30 @@ class NetworkConfig(Section):
     """
 
     section: ClassVar[str] = "adaptive.network"
-    hidden: tuple[int, ...] = (200, 100)
-    activation: str = "tanh"
-    input_offset: tuple[float, ...] = (0.0,)
-    input_scale: tuple[float, ...] = (1.0,)
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        s = self.section
-        hidden = self.hidden if isinstance(self.hidden, list | tuple) else [self.hidden]
-        if not hidden:
-            raise fail(f"{s}.hidden", "at least one hidden layer size", self.hidden)
-        object.__setattr__(
-            self,
-            "hidden",
-            tuple(integer(f"{s}.hidden[{i}]", h, lo=1) for i, h in enumerate(hidden)),
-        )
-        choice(f"{s}.activation", self.activation, ACTIVATIONS)
-        object.__setattr__(
-            self, "input_offset", vector(f"{s}.input_offset", self.input_offset, scalar=True)
-        )
-        object.__setattr__(
-            self,
-            "input_scale",
-            vector(f"{s}.input_scale", self.input_scale, scalar=True, positive=True),
-        )
-        integer(f"{s}.seed", self.seed, lo=0)
+    hidden: tuple[int, ...] = param((200, 100), kind=_layer_sizes, source=PAPER)
+    activation: str = param("tanh", choices=ACTIVATIONS, source=PAPER)
+    input_offset: tuple[float, ...] = param((0.0,), scalar=True, unit="units of x")
+    input_scale: tuple[float, ...] = param((1.0,), scalar=True, positive=True, unit="units of x")
+    seed: int = param(0, integer=True, lo=0)
 
 
 @dataclass(frozen=True)
 class BufferConfig(Section):
-    """Buffer B: capacity ``p_max``, kernel-test threshold ``zeta_tol``; training starts once
-    B holds ``min_points`` (the paper's M)."""
+    """Buffer B: capacity ``p_max``, kernel-test threshold ``zeta_tol`` (0: every point is
+    novel); training starts once B holds ``min_points`` (the paper's M); ``replacement``
+    when B is full: ``svd_max`` (the paper's), ``fifo`` (the oldest point) or ``random``."""
 
     section: ClassVar[str] = "adaptive.buffer"
-    p_max: int = 250
-    zeta_tol: float = 0.2
-    min_points: int = 32
+    p_max: int = param(250, integer=True, lo=2, source=PAPER)
+    zeta_tol: float = param(0.2, nonneg=True, source=PAPER)
+    min_points: int = param(32, integer=True, lo=2)
+    replacement: str = param("svd_max", choices=REPLACEMENTS)
 
-    def __post_init__(self) -> None:
-        s = self.section
-        integer(f"{s}.p_max", self.p_max, lo=2)
-        object.__setattr__(self, "zeta_tol", number(f"{s}.zeta_tol", self.zeta_tol, nonneg=True))
-        integer(f"{s}.min_points", self.min_points, lo=2)
+    def check(self) -> None:
         if self.min_points > self.p_max:
-            raise fail(f"{s}.min_points", f"at most p_max = {self.p_max}", self.min_points)
+            raise fail(
+                f"{self.section}.min_points", f"at most p_max = {self.p_max}", self.min_points
+            )
 
 
 @dataclass(frozen=True)
@@ -144,36 +123,31 @@ class TrainerConfig(Section):
 
     ``lr`` is the paper's ``eta``; ``round_period_s`` [s, simulated] is the time from a
     round's request to its publish; with ``lockstep`` the result is applied exactly then
-    (the control step waits if it is late), so a seeded run reproduces.
+    (the control step waits if it is late), so a seeded run reproduces. ``weight_decay``:
+    L2 penalty of the optimiser (Adam's, or SGD's as ``p -= eta (g + wd p)``);
+    ``early_stopping``: publish the weights of the epoch with the lowest validation loss
+    (the round still runs all ``epochs``; needs ``val_fraction > 0``).
     """
 
     section: ClassVar[str] = "adaptive.trainer"
-    epochs: int = 100
-    lr: float = 0.01
-    batch_size: int = 32
-    optimizer: str = "sgd"
-    val_fraction: float = 0.15
-    test_fraction: float = 0.15
-    round_period_s: float = 2.0
-    lockstep: bool = True
+    epochs: int = param(100, integer=True, lo=1, source=PAPER)
+    lr: float = param(0.01, positive=True, source=PAPER)
+    batch_size: int = param(32, integer=True, lo=1)
+    optimizer: str = param("sgd", choices=OPTIMIZERS)
+    val_fraction: float = param(0.15, nonneg=True, doc="below 0.5")
+    test_fraction: float = param(0.15, nonneg=True, doc="below 0.5")
+    round_period_s: float = param(2.0, positive=True, unit="s, simulated")
+    lockstep: bool = param(True)
+    weight_decay: float = param(0.0, nonneg=True)
+    early_stopping: bool = param(False)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         s = self.section
-        integer(f"{s}.epochs", self.epochs, lo=1)
-        object.__setattr__(self, "lr", number(f"{s}.lr", self.lr, positive=True))
-        integer(f"{s}.batch_size", self.batch_size, lo=1)
-        choice(f"{s}.optimizer", self.optimizer, OPTIMIZERS)
         for key in ("val_fraction", "test_fraction"):
-            v = number(f"{s}.{key}", getattr(self, key), nonneg=True)
-            if v >= 0.5:
-                raise fail(f"{s}.{key}", "a fraction in [0, 0.5)", v)
-            object.__setattr__(self, key, v)
-        object.__setattr__(
-            self,
-            "round_period_s",
-            number(f"{s}.round_period_s", self.round_period_s, positive=True),
-        )
-        flag(f"{s}.lockstep", self.lockstep)
+            if getattr(self, key) >= 0.5:
+                raise fail(f"{s}.{key}", "a fraction in [0, 0.5)", getattr(self, key))
+        if self.early_stopping and self.val_fraction == 0.0:
+            raise fail(f"{s}.early_stopping", "false with val_fraction = 0", True)
 
 
 @dataclass(frozen=True)
@@ -183,17 +157,10 @@ class RBFConfig(Section):
     divided by the grid spacing (1.0: neighbours overlap at exp(-1/2))."""
 
     section: ClassVar[str] = "adaptive.rbf"
-    lower: tuple[float, ...] = (-2.0,)
-    upper: tuple[float, ...] = (2.0,)
-    n_per_dim: int = 5
-    sigma: float = 1.0
-
-    def __post_init__(self) -> None:
-        s = self.section
-        object.__setattr__(self, "lower", vector(f"{s}.lower", self.lower, scalar=True))
-        object.__setattr__(self, "upper", vector(f"{s}.upper", self.upper, scalar=True))
-        integer(f"{s}.n_per_dim", self.n_per_dim, lo=2)
-        object.__setattr__(self, "sigma", number(f"{s}.sigma", self.sigma, positive=True))
+    lower: tuple[float, ...] = param((-2.0,), scalar=True, unit="units of x")
+    upper: tuple[float, ...] = param((2.0,), scalar=True, unit="units of x")
+    n_per_dim: int = param(5, integer=True, lo=2)
+    sigma: float = param(1.0, positive=True, unit="grid spacings")
 
 
 @dataclass(frozen=True)
@@ -206,36 +173,47 @@ class GPConfig(Section):
     """
 
     section: ClassVar[str] = "adaptive.gp"
-    budget: int = 100
-    length_scale: tuple[float, ...] = (0.5,)
-    noise: float = 0.05
-    tol: float = 1e-3
-
-    def __post_init__(self) -> None:
-        s = self.section
-        integer(f"{s}.budget", self.budget, lo=2)
-        object.__setattr__(
-            self,
-            "length_scale",
-            vector(f"{s}.length_scale", self.length_scale, scalar=True, positive=True),
-        )
-        object.__setattr__(self, "noise", number(f"{s}.noise", self.noise, positive=True))
-        object.__setattr__(self, "tol", number(f"{s}.tol", self.tol, positive=True))
-
-
-_SECTIONS: dict[str, type[Section]] = {
-    "reference": ReferenceConfig,
-    "law": LawConfig,
-    "network": NetworkConfig,
-    "buffer": BufferConfig,
-    "trainer": TrainerConfig,
-    "rbf": RBFConfig,
-    "gp": GPConfig,
-}
+    budget: int = param(100, integer=True, lo=2)
+    length_scale: tuple[float, ...] = param((0.5,), scalar=True, positive=True, unit="units of x")
+    noise: float = param(0.05, positive=True, unit="units of u")
+    tol: float = param(1e-3, positive=True)
 
 
 @dataclass(frozen=True)
-class AdaptiveConfig:
+class SupervisorConfig(Section):
+    """The supervisor of the learned element (:mod:`dmrac.adaptive.supervisor`): when the
+    controller stops trusting nu_ad and flies the baseline law (nu_ad = 0).
+
+    - ``enabled``: watch at all;
+    - ``nu_bound_factor`` [-], ``nu_bound_time_s`` [s]: the raw nu_ad (before the law's
+      saturation at ``law.nu_max``) may exceed ``nu_bound_factor x nu_max`` in a component
+      for less than this long (0: not at all);
+    - ``weights_bound_time_s`` [s]: a column of W may sit on the projection radius
+      ``law.w_max`` for less than this long;
+    - ``error_threshold`` [units of x], ``divergence_time_s`` [s]: the tracking error |e|
+      may grow past the threshold while |nu_ad| grows for less than this long;
+    - ``val_loss_ratio`` [-]: a training round whose final validation loss is above this
+      multiple of the last published round's is not published;
+    - ``resume_after_round``: a round published after a fallback brings the learned law
+      back (else the fallback holds for the rest of the run).
+
+    The defaults trip on no flight of the quick study (``dmrac experiment paper --quick``;
+    the margins are in docs/architecture.md, "The supervisor").
+    """
+
+    section: ClassVar[str] = "adaptive.supervisor"
+    enabled: bool = param(True)
+    nu_bound_factor: float = param(3.0, lo=1.0)
+    nu_bound_time_s: float = param(0.04, nonneg=True, unit="s")
+    weights_bound_time_s: float = param(2.0, nonneg=True, unit="s")
+    error_threshold: float = param(1.0, positive=True, unit="units of x")
+    divergence_time_s: float = param(3.0, nonneg=True, unit="s")
+    val_loss_ratio: float = param(100.0, lo=1.0)
+    resume_after_round: bool = param(False)
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig(Sections):
     """Everything the controllers of :func:`dmrac.adaptive.make_controller` read.
 
     ``dt`` [s]: nominal control step (the step's own ``dt`` argument is what integrates);
@@ -244,58 +222,26 @@ class AdaptiveConfig:
     on the finite-difference state derivative used for ``model_error`` labels (0: none).
     """
 
-    dt: float = 0.05
-    label: str = "model_error"
-    frozen: bool = False
-    derivative_tau_s: float = 0.0
-    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    law: LawConfig = field(default_factory=LawConfig)
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    buffer: BufferConfig = field(default_factory=BufferConfig)
-    trainer: TrainerConfig = field(default_factory=TrainerConfig)
-    rbf: RBFConfig = field(default_factory=RBFConfig)
-    gp: GPConfig = field(default_factory=GPConfig)
+    where: ClassVar[str] = "adaptive"
+    top: ClassVar[bool] = False
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "dt", number("adaptive.dt", self.dt, positive=True))
-        choice("adaptive.label", self.label, LABELS)
-        flag("adaptive.frozen", self.frozen)
-        object.__setattr__(
-            self,
-            "derivative_tau_s",
-            number("adaptive.derivative_tau_s", self.derivative_tau_s, nonneg=True),
-        )
-        for name, cls in _SECTIONS.items():
-            if not isinstance(getattr(self, name), cls):
-                raise fail(f"adaptive.{name}", cls.__name__, getattr(self, name))
+    dt: float = param(0.05, positive=True, unit="s", source=PAPER)
+    label: str = param("model_error", choices=LABELS)
+    frozen: bool = param(False)
+    derivative_tau_s: float = param(0.0, nonneg=True, unit="s")
+    reference: ReferenceConfig = ReferenceConfig()
+    law: LawConfig = LawConfig()
+    network: NetworkConfig = NetworkConfig()
+    buffer: BufferConfig = BufferConfig()
+    trainer: TrainerConfig = TrainerConfig()
+    rbf: RBFConfig = RBFConfig()
+    gp: GPConfig = GPConfig()
+    supervisor: SupervisorConfig = SupervisorConfig()
 
     @classmethod
     def paper(cls) -> AdaptiveConfig:
         """The paper's numbers (the dataclass defaults are these)."""
         return cls()
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> AdaptiveConfig:
-        scalars = {"dt", "label", "frozen", "derivative_tau_s"}
-        kwargs: dict[str, Any] = {}
-        for key, value in table("adaptive", data, scalars | set(_SECTIONS)).items():
-            kwargs[key] = _SECTIONS[key].from_dict(value) if key in _SECTIONS else value
-        return cls(**kwargs)
-
-    def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "dt": self.dt,
-            "label": self.label,
-            "frozen": self.frozen,
-            "derivative_tau_s": self.derivative_tau_s,
-        }
-        for name in _SECTIONS:
-            out[name] = getattr(self, name).to_dict()
-        return out
-
-    def replace(self, **changes: Any) -> AdaptiveConfig:
-        """A copy with some top-level fields or whole sections changed."""
-        return dataclasses.replace(self, **changes)
 
 
 def broadcast(key: str, values: tuple[float, ...], size: int) -> tuple[float, ...]:

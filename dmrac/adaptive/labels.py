@@ -1,4 +1,8 @@
-"""Model-error training labels (concurrent learning's, DESIGN.md "Labels for the DNN").
+"""Model-error training labels (concurrent learning's): the DNN learns Delta itself.
+
+The paper's D-MRGeN label ``W^T Phi`` tracks well but, without persistent excitation,
+does not converge to ``W*^T Phi``, so a network trained on it can miss Delta badly; a
+label measured from the state derivative does not depend on W.
 
 Symbols:
   x_k, u_k   state at step k and the command held (zero-order hold) over [t_k, t_k+1)

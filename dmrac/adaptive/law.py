@@ -1,9 +1,11 @@
-"""D-MRGeN / MRAC weight update (paper eq:18 with DESIGN.md's signs), discretised per step.
+"""D-MRGeN / MRAC weight update (paper eq:18, with the error sign below), discretised per step.
 
 Symbols:
   x, x_rm   plant and reference-model state (n)
-  e         tracking error ``e = x - x_rm`` (the paper writes x_rm - x but its error
-            dynamics eq:14 need this sign; DESIGN.md, "The adaptive law")
+  e         tracking error ``e = x - x_rm``: the paper writes x_rm - x, but its error
+            dynamics eq:14 hold for this sign, and the Lyapunov derivation below gives
+            the law's sign from it (a flipped sign must make tracking worse than
+            nu_ad = 0; tests/adaptive checks both)
   Phi       feature vector Phi(x) (k): DNN last hidden layer + bias, or RBFs
   W         D-MRGeN weights (k x m), ``nu_ad = W^T Phi``
   Gamma     learning rate ``diag(gamma)`` (k); the paper's ``Gamma = 0.5 I``
@@ -16,8 +18,8 @@ Law: with ``e_dot = A_rm e + B (W*^T Phi - W^T Phi + eps)`` and
 
 gives ``V_dot = -e^T Q e + 2 e^T P B eps``. Normalising by ``1 + Phi^T Phi`` bounds the
 effective gain ``Gamma |Phi|^2 / (1 + |Phi|^2) < Gamma`` however large trained features grow,
-which is what keeps the explicit Euler step at dt = 0.05 s stable (issue 4: the plain law
-went unstable on wing rock once trained tanh features grew |Phi|^2 fifteen-fold).
+which keeps the explicit Euler step at a fixed dt (0.05 s) stable after a publish has
+enlarged the features.
 """
 
 from __future__ import annotations

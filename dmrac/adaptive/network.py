@@ -9,7 +9,7 @@ Symbols (paper Sec. III, V):
 
 The trainer owns the torch module; the control step only ever touches a
 :class:`FeatureSnapshot`, a frozen set of numpy arrays evaluated without torch or autograd
-(compiled: a few us for the paper's 200-100 network against ~20 us for a torch forward). Publishing
+(compiled, several times faster than a torch forward for one state). Publishing
 a round is one reference assignment of a new snapshot, so a reader sees either the old
 weights or the new ones, never a mix.
 """
@@ -118,6 +118,22 @@ class DeepNet(torch.nn.Module):
                 theta_n=_frozen(theta_n),
                 round_index=round_index,
             )
+
+    def state_from_snapshot(self, snapshot: FeatureSnapshot) -> dict[str, torch.Tensor]:
+        """A ``state_dict`` of this network's layout holding ``snapshot``'s weights (the
+        input normalisation is this network's own)."""
+        arrays: list[np.ndarray] = []
+        for weight, bias in snapshot.layers:
+            arrays += [weight, bias]
+        arrays += [snapshot.theta_n[:-1].T, snapshot.theta_n[-1]]
+        params = iter(arrays)
+        state: dict[str, torch.Tensor] = {}
+        for key, value in self.state_dict().items():
+            if key in ("offset", "scale"):
+                state[key] = value.clone()
+            else:
+                state[key] = torch.tensor(np.asarray(next(params)), dtype=value.dtype)
+        return state
 
 
 def linears_of(module: torch.nn.Module) -> list[torch.nn.Linear]:

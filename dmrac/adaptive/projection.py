@@ -71,3 +71,16 @@ def clip_columns(W: np.ndarray, w_max: float) -> np.ndarray:
             for i in range(k):
                 out[i, j] = W[i, j] * (w_max / norm)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def max_column_norm(W: np.ndarray) -> float:
+    """The largest |w_j| of W's columns (the supervisor checks it against W_max each step)."""
+    k, m = W.shape
+    best = 0.0
+    for j in range(m):
+        norm2 = 0.0
+        for i in range(k):
+            norm2 += W[i, j] * W[i, j]
+        best = max(best, norm2)
+    return np.sqrt(best)

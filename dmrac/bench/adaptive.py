@@ -31,6 +31,19 @@ import subprocess
 import sys
 import time
 
+#: the figures run() reports (the docstring above defines each)
+FIGURES = (
+    "dmrac_step_p50_us",
+    "dmrac_step_p99_us",
+    "dmrac_step_p50_paced_us",
+    "dmrac_step_p99_paced_us",
+    "dmrac_step_p50_training_us",
+    "dmrac_step_p99_training_us",
+    "dmrac_rounds_during_training_steps",
+    "training_round_s",
+    "buffer_insert_full_ms",
+    "companion_rss_mb",
+)
 _CHILD = (
     "import json, sys; from dmrac.bench.adaptive import _measure; "
     "print(json.dumps(_measure(sys.argv[1] == '1')))"
@@ -78,7 +91,7 @@ def _measure(quick: bool) -> dict[str, float]:
     rounds = [trainer.run_round(RoundRequest(1, X, Y, last_seq=0, seed=1))]
     for i in range(2 if quick else 4):
         rounds.append(trainer.run_round(RoundRequest(i + 2, X[:0], Y[:0], last_seq=0, seed=i + 2)))
-    controller._apply(rounds[-1], X[0], 0.0)  # B full, last round's weights in place
+    controller.apply_round(rounds[-1], X[0], 0.0)  # B full, last round's weights in place
     n_steps = 1000 if quick else 5000
     r = np.array([0.1, -0.1, 0.0])
 
@@ -95,12 +108,12 @@ def _measure(quick: bool) -> dict[str, float]:
                 time.sleep(pace_s)
         return times
 
-    controller._request_round = lambda t: None  # trainer idle for the first measurement
+    controller.rounds.paused = True  # trainer idle for the first measurements
     idle = timed_steps(0.0, 0.0, False)
     paced = timed_steps(500.0, 1e-3, False)
-    del controller._request_round  # back to the class's method: rounds back to back
+    controller.rounds.paused = False  # rounds back to back
     busy = timed_steps(1000.0, 1e-3, True)
-    published = controller.rounds_published
+    published = controller.rounds.published
     controller.close()
     us = 1e6
     return {

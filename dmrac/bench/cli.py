@@ -32,8 +32,9 @@ def run(args: argparse.Namespace) -> int:
     figures: dict[str, float | str] = {}
     for name in names:
         module_name, func_name = BENCHES[name].split(":")
-        func = getattr(importlib.import_module(module_name), func_name)
-        result = func(quick=args.quick)
+        module = importlib.import_module(module_name)
+        result = getattr(module, func_name)(quick=args.quick)
+        _check_figures(name, result, module.FIGURES)
         for key, value in result.items():
             print(f"{key:40s} {value:.6g}" if isinstance(value, float) else f"{key:40s} {value}")
         figures.update(result)
@@ -42,6 +43,16 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")
     return 0
+
+
+def _check_figures(name: str, result: dict, registered: tuple[str, ...]) -> None:
+    """A part reports exactly the figures it registers (docs/benchmarks.md names them)."""
+    missing = [k for k in registered if k not in result]
+    unregistered = [k for k in result if k not in registered]
+    if missing or unregistered:
+        raise RuntimeError(
+            f"benchmark {name!r}: missing figures {missing}, unregistered figures {unregistered}"
+        )
 
 
 def _cpus() -> int:

@@ -1,7 +1,7 @@
 """Companion benchmark: control-step latency and the closed-loop real-time factor.
 
 Each flight is a lockstep baseline circle against the plant in its own process
-(``dmrac sitl --lockstep``, the two-process setup of DESIGN.md): in one process the plant's
+(``dmrac sitl --lockstep``: two processes, as on a vehicle): in one process the plant's
 thread and the companion would take turns on the GIL, so neither figure would be the
 companion's alone. Both processes share one CPU: a lockstep loop is sequential (each side
 waits for the other), so a second CPU adds nothing but cross-CPU wake-ups, which cost here
@@ -20,21 +20,25 @@ whole frame there, inside the companion's latency figure.
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from dmrac.net import free_udp_port
+
 RATES_HZ = (50, 100, 250)
+_QUANTILES = ("p50", "p99", "max")
+#: the figures run() reports (the docstring above defines each): latency per rate, the
+#: closed-loop real-time factor at 50 Hz, and the 100 Hz p50 / p99 under short names
+FIGURES = (
+    *(f"control_latency_{q}_ms_{rate}hz" for rate in RATES_HZ for q in _QUANTILES),
+    "closed_loop_rtf",
+    "control_latency_p50_ms",
+    "control_latency_p99_ms",
+)
 _STREAMS = ("attitude_quaternion", "highres_imu", "local_position_ned")
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _one_cpu() -> set[int]:
@@ -56,7 +60,7 @@ def _flight(rate_hz: int, laps: float, out: Path) -> tuple[dict, float, float]:
 
     config = out / f"telemetry-{rate_hz}.toml"
     config.write_text("[telemetry]\n" + "".join(f"{s} = {rate_hz}\n" for s in _STREAMS))
-    port = _port()
+    port = free_udp_port()
     plant = subprocess.Popen(
         [sys.executable, "-m", "dmrac", "sitl", "--lockstep", "--scenario", "calm"]
         + ["--config", str(config), "--link", f"udpin://127.0.0.1:{port}"]
@@ -98,7 +102,7 @@ def run(quick: bool = False) -> dict[str, float]:
         out = Path(tmp)
         for rate in RATES_HZ:
             summary, sim, wall = _flight(rate, laps, out)
-            for q in ("p50", "p99", "max"):
+            for q in _QUANTILES:
                 figures[f"control_latency_{q}_ms_{rate}hz"] = summary[f"compute_ms_{q}"]
             if rate == 50:
                 figures["closed_loop_rtf"] = sim / wall

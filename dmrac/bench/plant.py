@@ -10,18 +10,15 @@ autopilot cycle, every stream and the record run exactly as in flight.
 
 from __future__ import annotations
 
-import socket
 import tempfile
 import time
 from pathlib import Path
 
+from dmrac.net import free_udp_port
+
+#: the figures run() reports (the docstring above defines each)
+FIGURES = ("plant_rtf", "plant_rtf_steps_per_s")
 WARMUP_SIM_S = 1.0  # excludes the compiled model's first call (cache load / JIT)
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def run(quick: bool = False) -> dict[str, float]:
@@ -31,7 +28,7 @@ def run(quick: bool = False) -> dict[str, float]:
     with tempfile.TemporaryDirectory(prefix="dmrac-bench-") as tmp:
         plant = Plant(
             load_scenario("default"),
-            links=[f"udpout://127.0.0.1:{_free_udp_port()}"],
+            links=[f"udpout://127.0.0.1:{free_udp_port()}"],
             clock="realtime",
             speed=float("inf"),
             run_dir=Path(tmp) / "run",

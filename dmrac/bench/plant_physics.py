@@ -18,6 +18,8 @@ from numba import njit
 from dmrac.plant_sitl.model import ModelConfig, PositionTarget, Simulator
 from dmrac.plant_sitl.model.dynamics import N_STATE, physics_step
 
+#: the figures run() reports (the docstring above defines each)
+FIGURES = ("plant_physics_steps_per_s", "plant_sim_steps_per_s", "plant_sim_rtf_no_mavlink")
 _WINDY = {"wind": {"mean_speed_m_s": 5.0, "turbulence": 2.0, "gust_amplitude_m_s": 2.0}}
 
 

@@ -12,6 +12,9 @@ Symbols (world NED, body FRD, SI):
   g e3       gravity along NED down
 Process:     p' = v,  v' = R(eta) (f_m - b_a) + g e3,  eta' = T(eta) omega,  omega' = 0,
              b' = 0, each with white process noise; Euler-discretised, sub-steps <= 20 ms.
+             The position's own noise stands for an autopilot whose LOCAL_POSITION_NED is
+             its estimator's output (PX4's EKF2): that corrects position apart from
+             velocity, so its p is not exactly the integral of its v.
 Measurements:
   attitude   z = eta (from the quaternion), residual wrapped to [-pi, pi)
   gyro       z = omega + b_g
@@ -22,6 +25,14 @@ Gate:        innovation y, S = H P H^T + R; reject if y^T S^-1 y > chi2_k^-1(P_g
 Measurements are queued and fused in timestamp order when :meth:`Ekf.estimate` is called
 (on each frame); one older than the filter's time is dropped and counted as late. Euler
 angles are fine for a multirotor (|theta| stays far from 90 deg). Pure math: no I/O.
+
+Gaps (a lossy or cut link): the prediction's horizon is bounded. The time between two
+attitude (or two position) measurements is a gap; one longer than ``gap_s`` is counted
+(per stream), the longest kept (``longest_gap_s``); one longer than ``max_gap_s`` ends the
+estimate: the
+filter starts again from the next attitude and position (``gap_resets``), and until then
+:meth:`Ekf.estimate` returns None, which nothing may fly on. Below it the covariance grows
+with the process noise over the gap, as always.
 """
 
 from __future__ import annotations
@@ -35,11 +46,11 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from dmrac.companion import rotations as rot
+from dmrac import rotations as rot
 from dmrac.companion.config import EstimatorConfig
 from dmrac.companion.telemetry import AttitudeSample, ImuSample, PositionSample
+from dmrac.constants import GRAVITY_M_S2
 
-GRAVITY_M_S2 = 9.80665
 P, V, E, W, BG, BA = (
     slice(0, 3),
     slice(3, 6),
@@ -51,6 +62,8 @@ P, V, E, W, BG, BA = (
 MAX_STEP_S = 0.02
 _EYE3 = np.eye(3)
 SENSORS = ("attitude", "gyro", "position")
+#: the measurements without which the estimate is no estimate (their gaps are bounded)
+_NEEDED = ("attitude", "position")
 
 
 @dataclass(frozen=True)
@@ -66,6 +79,8 @@ class NavState:
     gyro_bias_rad_s: np.ndarray
     accel_bias_m_s2: np.ndarray
     std: np.ndarray  # sqrt(diag P)
+    #: the measured specific force less its bias, body frame [m/s^2] (the prediction's input)
+    specific_force_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass
@@ -75,6 +90,9 @@ class EkfCounters:
     non_finite: int = 0
     late: int = 0
     resets: int = 0
+    gaps: int = 0  # attitude or position gaps longer than gap_s (per stream)
+    gap_resets: int = 0  # ... longer than max_gap_s: the filter started again
+    longest_gap_s: float = 0.0
 
 
 class _NavFilter(ExtendedKalmanFilter):
@@ -110,6 +128,7 @@ class Ekf:
         self._queue: list[tuple[float, int, object]] = []
         self._order = itertools.count()
         self._last: dict[str, object] = {}
+        self._seen_t: dict[str, float] = {}  # per _NEEDED sensor, its latest sample's time
         self._imu_period_s = 0.004
         self._last_imu_t: float | None = None
         self._rejections = dict.fromkeys(SENSORS, 0)
@@ -161,18 +180,48 @@ class Ekf:
         """Fuse everything queued in timestamp order, predict to ``t_s`` if given."""
         while self._queue:
             _, _, sample = heapq.heappop(self._queue)
+            if self.t_s is not None and sample.t_s < self.t_s:
+                self.counters.late += 1
+                continue
+            if self.t_s is not None:
+                self._check_gap(sample.t_s)
             if self.t_s is None:
                 self._initialise(sample)
-            elif sample.t_s < self.t_s:
-                self.counters.late += 1
             else:
                 self._predict_to(sample.t_s)
                 self._fuse(sample)
+            self._saw(sample)
+        if self.t_s is not None and t_s is not None and t_s > self.t_s:
+            self._check_gap(t_s)
         if self.t_s is None:
             return None
         if t_s is not None and t_s > self.t_s:
             self._predict_to(t_s)
         return self.state()
+
+    def _saw(self, sample) -> None:
+        """A sample of a needed sensor arrived: its gap (since the one before) ends."""
+        kind = _KIND.get(type(sample))
+        if kind is None:
+            return
+        previous = self._seen_t.get(kind)
+        if previous is not None and sample.t_s > previous:
+            gap = sample.t_s - previous
+            self.counters.longest_gap_s = max(self.counters.longest_gap_s, gap)
+            if gap > self.cfg.gap_s:
+                self.counters.gaps += 1
+        self._seen_t[kind] = sample.t_s
+
+    def _check_gap(self, t_s: float) -> None:
+        """Start again if a needed sensor has been silent for more than max_gap_s at t_s."""
+        gap = max(t_s - self._seen_t.get(k, t_s) for k in _NEEDED)
+        if gap > self.cfg.max_gap_s:
+            self.counters.gaps += 1
+            self.counters.gap_resets += 1
+            self.counters.longest_gap_s = max(self.counters.longest_gap_s, gap)
+            self.t_s = None
+            self._last = {}
+            self._seen_t = {}
 
     # -- filter -----------------------------------------------------------------------
 
@@ -227,7 +276,7 @@ class Ekf:
     def _process_noise(self, dt: float) -> np.ndarray:
         c = self.cfg
         q = np.empty(self.n)
-        q[P] = 1e-6
+        q[P] = c.position_model_m**2
         # white accel noise as a density, plus what a held sample misses
         q[V] = c.accel_m_s2**2 * self._imu_period_s + c.accel_model_m_s2**2
         q[E] = 1e-6
@@ -248,7 +297,7 @@ class Ekf:
             self.kf.accel_input = sample.accel_m_s2.copy()
             self._update("gyro", sample.gyro_rad_s)
         elif isinstance(sample, AttitudeSample):
-            z = rot.quaternion_to_euler(sample.q_wxyz / np.linalg.norm(sample.q_wxyz))
+            z = np.array(rot.quaternion_to_euler(sample.q_wxyz / np.linalg.norm(sample.q_wxyz)))
             self._update("attitude", z)
             if self.cfg.fuse_attitude_rates:
                 self._update("gyro", sample.rates_rad_s)
@@ -294,7 +343,11 @@ class Ekf:
             gyro_bias_rad_s=x[BG].copy() if self.cfg.biases else zeros,
             accel_bias_m_s2=x[BA].copy() if self.cfg.biases else zeros,
             std=np.sqrt(np.maximum(np.diag(self.kf.P), 0.0)),
+            specific_force_m_s2=self.kf.accel_input - (x[BA] if self.cfg.biases else 0.0),
         )
+
+
+_KIND = {AttitudeSample: "attitude", PositionSample: "position"}
 
 
 def _angle_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -22,9 +22,15 @@ same inner loop with the outer loop's integral action, which no other controller
                                    x (the default) or flight-state signals (altitude, v, a_r)
                                    that the wind drag and the mass error's share of the
                                    commanded acceleration depend on
-  a_cmd = a_r + D v + u, mapped to attitude + thrust by the outer loop's thrust mapping.
+  a_cmd = a_r + D v + u (+ k_i int(p_r - p) for ``pid``, bounded, held while the thrust
+  mapping saturates), mapped to attitude + thrust by the outer loop's thrust mapping.
   The reference model is the outer loop's (omega_n, zeta) so both configurations share the
   translational error dynamics.
+
+``autopilot`` (controller ``autopilot``, position configuration): no inner loop of the
+companion's at all; the trajectory's position, velocity and acceleration (and yaw) go to
+the autopilot as a position setpoint and its own position controller tracks them, what a
+practitioner without an adaptive controller flies.
 
 Safety: the command is saturated (rates per axis; acceleration by the thrust mapping),
 and a non-finite command from the adaptive controller is replaced by the baseline law
@@ -34,16 +40,21 @@ and a non-finite command from the adaptive controller is replaced by the baselin
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dmrac.companion.config import POSITION_INPUTS, CompanionConfig
+from dmrac.companion.config import POSITION_INPUTS, CompanionConfig, ControllerConfig
 from dmrac.companion.estimator import NavState
 from dmrac.companion.outer_loop import AttitudeTarget, OuterLoop, ThrustMapping
-from dmrac.companion.rotations import wrap_pi
 from dmrac.companion.trajectories import Reference
+from dmrac.rotations import wrap_pi
+
+if TYPE_CHECKING:  # the core (torch, numba) is imported when a controller is built
+    from dmrac.adaptive.controllers import BaselineController, DMRACController
 
 
 @dataclass(frozen=True)
@@ -62,12 +73,35 @@ class AttitudeCommand:
     thrust: float
 
 
-Command = RateCommand | AttitudeCommand
+@dataclass(frozen=True)
+class PositionCommand:
+    """Local NED position [m], velocity [m/s], acceleration [m/s^2] and yaw [rad] for the
+    autopilot's position controller: SET_POSITION_TARGET_LOCAL_NED. ``thrust`` is NaN (the
+    autopilot picks it)."""
+
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    accel_m_s2: np.ndarray
+    yaw_rad: float
+    thrust: float = math.nan
 
 
-def _make_core(name: str, A: np.ndarray, B: np.ndarray, adaptive_cfg, n_z: int | None = None):
+Command = RateCommand | AttitudeCommand | PositionCommand
+
+
+def _make_core(
+    controller: ControllerConfig, A: np.ndarray, B: np.ndarray, adaptive_cfg, n_z: int | None = None
+) -> BaselineController:
+    """The core's controller; a frozen checkpoint is flown by the torch-free runtime."""
+    if controller.frozen_checkpoint:
+        from dmrac.adaptive.frozen import load_frozen
+
+        return load_frozen(
+            controller.frozen_checkpoint, A, B, adaptive_cfg, n_z, controller.adaptive_inputs
+        )
     from dmrac.adaptive.controllers import make_controller
 
+    name = controller.name
     return make_controller("baseline" if name == "pid" else name, A, B, adaptive_cfg, n_z=n_z)
 
 
@@ -80,7 +114,10 @@ _POSITION_SIGNALS: dict[str, Callable[[NavState, Reference], np.ndarray]] = {
     "position_error": lambda nav, ref: nav.position_m - ref.position_m,
     "velocity_error": lambda nav, ref: nav.velocity_m_s - ref.velocity_m_s,
 }
-assert _POSITION_SIGNALS.keys() == POSITION_INPUTS.keys()
+#: signals the loop itself provides (not from the estimate): the acceleration it commanded
+#: at the previous step
+_OWN_SIGNALS = ("commanded_acceleration",)
+assert {*_POSITION_SIGNALS, *_OWN_SIGNALS} == POSITION_INPUTS.keys()
 #: the position configuration's state x, as signals
 _STATE = ("position_error", "velocity_error")
 
@@ -88,7 +125,7 @@ _STATE = ("position_error", "velocity_error")
 class _CoreAdapter:
     """Guarded call into a core controller: u finite or the baseline law, then saturated."""
 
-    def __init__(self, core, u_max: np.ndarray | None):
+    def __init__(self, core: BaselineController, u_max: np.ndarray | None):
         self.core = core
         self.u_max = u_max
         self.fallbacks = 0
@@ -108,6 +145,12 @@ class _CoreAdapter:
         self.x, self.r, self.u = x, r, u
         return u
 
+    def reset(self, x0: np.ndarray) -> None:
+        self.core.reset(x0)
+
+    def close(self) -> None:
+        self.core.close()
+
     def internals(self) -> dict[str, float]:
         out = {f"ctl_{k}": v for k, v in self.core.internals().items()}
         out["ctl_inner_fallbacks"] = float(self.fallbacks)
@@ -125,17 +168,17 @@ class AttitudeInnerLoop:
     configuration = "attitude"
 
     def __init__(self, cfg: CompanionConfig, hover_thrust: float):
-        tau = cfg.vehicle.rate_loop_time_constant_s
+        inv_tau = np.diag(1.0 / np.asarray(cfg.vehicle.rate_loop_time_constant_s))
         A = np.zeros((6, 6))
         A[:3, 3:] = np.eye(3)
-        A[3:, 3:] = -np.eye(3) / tau
+        A[3:, 3:] = -inv_tau
         B = np.zeros((6, 3))
-        B[3:, :] = np.eye(3) / tau
+        B[3:, :] = inv_tau
         self.outer = OuterLoop(
             cfg.outer_loop, cfg.vehicle, hover_thrust, integrate=cfg.controller.name == "pid"
         )
         self.core = _CoreAdapter(
-            _make_core(cfg.controller.name, A, B, cfg.adaptive),
+            _make_core(cfg.controller, A, B, cfg.adaptive),
             np.array(cfg.controller.max_rate_rad_s),
         )
         self._yaw_unwrapped: float | None = None
@@ -152,7 +195,7 @@ class AttitudeInnerLoop:
     def reset(self, nav: NavState) -> None:
         self._yaw_unwrapped = None
         self.outer.reset()
-        self.core.core.reset(self._state(nav))
+        self.core.reset(self._state(nav))
 
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> RateCommand:
         x = self._state(nav)
@@ -172,7 +215,7 @@ class AttitudeInnerLoop:
         return out
 
     def close(self) -> None:
-        self.core.core.close()
+        self.core.close()
 
 
 class PositionInnerLoop:
@@ -191,39 +234,83 @@ class PositionInnerLoop:
         )
         # z = x (the default input) is not passed on: the core then needs no second copy
         inputs = cfg.controller.position_input
-        self.signals = None if inputs == _STATE else [_POSITION_SIGNALS[n] for n in inputs]
+        self.signals = None if inputs == _STATE else [self._signal(n) for n in inputs]
         n_z = cfg.controller.adaptive_input_size
-        self.core = _CoreAdapter(_make_core(cfg.controller.name, A, B, adaptive, n_z), None)
+        self.core = _CoreAdapter(_make_core(cfg.controller, A, B, adaptive, n_z), None)
         self.z: np.ndarray | None = None
         self.mapping = ThrustMapping(ol, hover_thrust)
         self.drag = np.array(cfg.vehicle.drag_per_mass_1_s)
         self.target: AttitudeTarget | None = None
+        self.k_i = ol.k_i if cfg.controller.name == "pid" else 0.0
+        self.i_limit = ol.integral_limit_m_s2
+        self.integral = np.zeros(3)  # k_i int(p_r - p) [m/s^2]
+        self._last_accel = np.zeros(3)  # the acceleration the last step commanded
+
+    def _signal(self, name: str) -> Callable[[NavState, Reference], np.ndarray]:
+        if name == "commanded_acceleration":
+            return lambda nav, ref: self._last_accel
+        return _POSITION_SIGNALS[name]
 
     @staticmethod
     def _state(nav: NavState, ref: Reference) -> np.ndarray:
         return np.concatenate([_POSITION_SIGNALS[n](nav, ref) for n in _STATE])
 
     def reset(self, nav: NavState, ref: Reference) -> None:
-        self.core.core.reset(self._state(nav, ref))
+        self.core.reset(self._state(nav, ref))
+        self._last_accel = np.zeros(3)
 
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> AttitudeCommand:
         if self.signals is not None:
             self.z = np.concatenate([signal(nav, ref) for signal in self.signals])
         u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s, self.z)
-        self.target = self.mapping(ref.accel_m_s2 + self.drag * nav.velocity_m_s + u, ref.yaw_rad)
+        accel = ref.accel_m_s2 + self.drag * nav.velocity_m_s + u + self.integral
+        self.target = self.mapping(accel, ref.yaw_rad)
+        if self.k_i > 0.0 and not self.target.saturated:  # anti-windup as the outer loop's
+            self.integral += self.k_i * (ref.position_m - nav.position_m) * dt_s
+            np.clip(self.integral, -self.i_limit, self.i_limit, out=self.integral)
+        self._last_accel = accel
         return AttitudeCommand(self.target.q_wxyz, self.target.thrust)
 
     def internals(self) -> dict[str, float]:
         out = self.core.internals()
         for i, v in enumerate(() if self.z is None else self.z):
             out[f"ctl_z{i}"] = float(v)
+        if self.k_i > 0.0:
+            for i, v in enumerate(self.integral):
+                out[f"outer_integral{i}"] = float(v)
         if self.target is not None:
             for i, v in enumerate(self.target.euler_rad):
                 out[f"att_ref{i}"] = float(v)
         return out
 
     def close(self) -> None:
-        self.core.core.close()
+        self.core.close()
+
+
+class AutopilotTracking:
+    """The autopilot's own position controller tracks the trajectory (controller
+    ``autopilot``): the command is the reference itself."""
+
+    configuration = "position"
+
+    def __init__(self, cfg: CompanionConfig, hover_thrust: float):
+        self.mapping = ThrustMapping(cfg.outer_loop, hover_thrust)  # the touchdown's level
+        self.target: AttitudeTarget | None = None
+        self.core = None
+
+    def reset(self, nav: NavState, ref: Reference) -> None:
+        pass
+
+    def step(self, nav: NavState, ref: Reference, dt_s: float) -> PositionCommand:
+        return PositionCommand(
+            ref.position_m.copy(), ref.velocity_m_s.copy(), ref.accel_m_s2.copy(), ref.yaw_rad
+        )
+
+    def internals(self) -> dict[str, float]:
+        return {}
+
+    def close(self) -> None:
+        pass
 
 
 class FlightController:
@@ -231,8 +318,11 @@ class FlightController:
 
     def __init__(self, cfg: CompanionConfig, hover_thrust: float):
         self.cfg = cfg
-        if cfg.controller.configuration == "attitude":
-            self.loop: AttitudeInnerLoop | PositionInnerLoop = AttitudeInnerLoop(cfg, hover_thrust)
+        self.loop: AttitudeInnerLoop | PositionInnerLoop | AutopilotTracking
+        if cfg.controller.name == "autopilot":
+            self.loop = AutopilotTracking(cfg, hover_thrust)
+        elif cfg.controller.configuration == "attitude":
+            self.loop = AttitudeInnerLoop(cfg, hover_thrust)
         else:
             self.loop = PositionInnerLoop(cfg, hover_thrust)
 
@@ -240,17 +330,80 @@ class FlightController:
     def name(self) -> str:
         return self.cfg.controller.name
 
+    @property
+    def configuration(self) -> str:
+        """``attitude`` or ``position``: where the adaptive loop closes."""
+        return self.loop.configuration
+
+    @property
+    def target(self) -> AttitudeTarget | None:
+        """The attitude and thrust of the last step's command (None before the first)."""
+        return self.loop.target
+
+    @property
+    def core(self) -> BaselineController | None:
+        """The adaptive core's controller inside the inner loop (any of
+        :data:`dmrac.adaptive.CONTROLLERS`; ``pid`` flies the baseline); None for the
+        ``autopilot`` controller, which has none."""
+        return None if self.loop.core is None else self.loop.core.core
+
+    @property
+    def dmrac(self) -> DMRACController | None:
+        """The core's controller when it is DMRAC (it trains a network, keeps a round log
+        and has a checkpoint), else None."""
+        from dmrac.adaptive.controllers import DMRACController
+
+        core = self.core
+        return core if isinstance(core, DMRACController) else None
+
     def reset(self, nav: NavState, ref: Reference) -> None:
         if isinstance(self.loop, AttitudeInnerLoop):
             self.loop.reset(nav)
         else:
             self.loop.reset(nav, ref)
 
+    @property
+    def integral(self) -> np.ndarray | None:
+        """``pid``'s integral action [m/s^2] (the state a frozen integrator keeps), else
+        None."""
+        if self.name != "pid":
+            return None
+        loop = self.loop
+        return loop.outer.integral if isinstance(loop, AttitudeInnerLoop) else loop.integral
+
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> Command:
         return self.loop.step(nav, ref, dt_s)
 
     def internals(self) -> dict[str, float]:
         return self.loop.internals()
+
+    @property
+    def hover_thrust(self) -> float:
+        """The normalized collective the thrust mapping takes to hover the vehicle."""
+        return self._mapping.hover_thrust
+
+    def set_hover_thrust(self, hover_thrust: float) -> None:
+        """Use ``hover_thrust`` (e.g. the autopilot's MPC_THR_HOVER) from the next step on."""
+        if not 0.0 < hover_thrust < 1.0:
+            raise ValueError(f"hover thrust {hover_thrust!r}: expected a value in (0, 1)")
+        self._mapping.hover_thrust = float(hover_thrust)
+
+    @property
+    def _mapping(self) -> ThrustMapping:
+        loop = self.loop
+        return loop.outer.mapping if isinstance(loop, AttitudeInnerLoop) else loop.mapping
+
+    def idle_command(self) -> Command:
+        """Ground setpoint before the controller engages: level, zero rates, zero thrust."""
+        return self.level_command(0.0, 0.0)
+
+    def level_command(self, thrust: float, yaw_rad: float) -> Command:
+        """Level at ``thrust``: zero body rates in the attitude configuration, else the level
+        attitude at ``yaw_rad`` (the idle and touchdown setpoints)."""
+        if self.configuration == "attitude":
+            return RateCommand(np.zeros(3), thrust)
+        half_yaw = 0.5 * yaw_rad
+        return AttitudeCommand(np.array([math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]), thrust)
 
     def close(self) -> None:
         self.loop.close()

@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from dmrac.companion.config import OuterLoopConfig, VehicleConfig
-from dmrac.companion.rotations import rotation_to_euler, rotation_to_quaternion
 from dmrac.companion.trajectories import Reference
+from dmrac.constants import GRAVITY_M_S2
+from dmrac.rotations import rotation_to_euler, rotation_to_quaternion
 
-GRAVITY_M_S2 = 9.80665
 E3 = np.array([0.0, 0.0, 1.0])
 
 
@@ -121,7 +121,10 @@ class OuterLoop:
         self.integral = np.zeros(3)  # K_i int(e_p) [m/s^2]
 
     def reset(self) -> None:
-        self.integral[:] = 0.0
+        """A new flight segment: the integrator starts from 0; one that does not integrate
+        (k_i = 0: a frozen integrator flies the value it was given) keeps its value."""
+        if self.k_i > 0.0:
+            self.integral[:] = 0.0
 
     def acceleration(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> np.ndarray:
         """a_cmd without the integral step (also the position configuration's feed-forward)."""

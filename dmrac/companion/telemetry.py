@@ -44,10 +44,13 @@ class PositionSample:
 
 @dataclass(frozen=True)
 class Heartbeat:
-    """The autopilot's HEARTBEAT: mode (raw custom_mode) and armed flag."""
+    """The autopilot's HEARTBEAT: mode and armed flag. The mode is the raw custom_mode
+    (pymavlink) or, where a backend only reports names (MAVSDK), None with ``flight_mode``
+    the backend's name for it."""
 
-    custom_mode: int
+    custom_mode: int | None
     armed: bool
+    flight_mode: str | None = None
 
 
 @dataclass(frozen=True)
@@ -69,9 +72,55 @@ class StatusText:
 
 
 @dataclass(frozen=True)
+class SysStatus:
+    """SYS_STATUS: whether the autopilot's arming checks pass (its PREARM_CHECK health bit;
+    PX4 sets only the health bit, ArduPilot also the present bit), and its sensor bitmasks
+    (MAV_SYS_STATUS_SENSOR; 0 where a backend does not report them)."""
+
+    prearm_ok: bool
+    sensors_present: int = 0
+    sensors_health: int = 0
+
+
+@dataclass(frozen=True)
+class HomePosition:
+    """HOME_POSITION: home in the local NED frame [m] (the autopilot has a position fix and
+    an origin)."""
+
+    position_m: np.ndarray
+
+
+@dataclass(frozen=True)
 class ParamValue:
     name: str
     value: float
+
+
+@dataclass(frozen=True)
+class AutopilotVersion:
+    """AUTOPILOT_VERSION: ``flight_sw_version`` packs major << 24 | minor << 16 | patch << 8
+    | FIRMWARE_VERSION_TYPE; ``capabilities`` is MAV_PROTOCOL_CAPABILITY bits."""
+
+    flight_sw_version: int
+    capabilities: int
+    uid: int
+
+
+@dataclass(frozen=True)
+class TimesyncReply:
+    """TIMESYNC answering the companion's request: ``ts1_ns`` is the request's own stamp
+    echoed, ``tc1_ns`` the autopilot's clock when it answered."""
+
+    ts1_ns: int
+    tc1_ns: int
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """GPS_RAW_INT: fix type (GPS_FIX_TYPE, 3 = 3D) and satellites visible (255: unknown)."""
+
+    fix_type: int
+    satellites: int
 
 
 Event = (
@@ -83,4 +132,9 @@ Event = (
     | LandedState
     | StatusText
     | ParamValue
+    | SysStatus
+    | HomePosition
+    | AutopilotVersion
+    | TimesyncReply
+    | GpsFix
 )

@@ -185,6 +185,23 @@ class Waypoints(Trajectory):
         return self.segments[i].reference(t_s - self.starts[i])
 
 
+class Shifted(Trajectory):
+    """``inner`` moved by ``offset_m`` (NED): a trajectory relative to the take-off point,
+    flown in the autopilot's local frame."""
+
+    def __init__(self, inner: Trajectory, offset_m: np.ndarray):
+        self.inner = inner
+        self.offset_m = np.asarray(offset_m, float)
+        self.duration_s = inner.duration_s
+        self.yaw_rad = inner.yaw_rad
+
+    def reference(self, t_s: float) -> Reference:
+        ref = self.inner.reference(t_s)
+        return Reference(
+            ref.position_m + self.offset_m, ref.velocity_m_s, ref.accel_m_s2, ref.yaw_rad
+        )
+
+
 def from_config(cfg: TrajectoryConfig) -> Trajectory:
     """The trajectory ``cfg`` names, centred at ``(north, east, -altitude)``."""
     center = np.array([cfg.center_ne_m[0], cfg.center_ne_m[1], -cfg.altitude_m])

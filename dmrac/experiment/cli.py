@@ -1,4 +1,15 @@
-"""``dmrac experiment paper``: the paper's quadrotor study, every run a real closed loop.
+"""``dmrac experiment paper | study | tune | robustness``: the quadrotor studies, every run a
+real closed loop.
+
+``study`` is the fair study of issue 13 (:mod:`dmrac.experiment.evaluate`), ``tune`` its
+equal tuning budget (:mod:`dmrac.experiment.tuning`), ``robustness`` its runs with delay,
+loss and wind ramped to failure (issue 12, :mod:`dmrac.experiment.robustness`); ``paper`` is
+the earlier comparison of the paper's settings with the first ``tuned`` ones (issue 5), kept
+as history. All of them run through one executor (:mod:`dmrac.experiment.engine`):
+``--engine local`` (default, a process pool of ``--jobs``) or ``--engine ray [--address
+auto|HOST:PORT]``.
+
+The rest of this docstring is ``paper``'s.
 
 Each run is its own plant (lockstep, on a free loopback port) and companion, in a worker
 process; ``--jobs`` of them run at once. A frozen-network run starts when the DMRAC run whose
@@ -19,22 +30,64 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from dmrac.errors import UserError
 
-STUDIES = ("paper",)
+STUDIES = ("paper", "study", "tune", "robustness")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("study", choices=STUDIES, help="which study (the paper's quadrotor one)")
-    parser.add_argument("--seeds", type=int, default=None, help="seeds per controller (default 5)")
-    parser.add_argument("--quick", action="store_true", help="1 seed, 30 s runs (CI)")
+    parser.add_argument(
+        "study",
+        choices=STUDIES,
+        help="study: the fair study (issue 13); tune: its equal tuning budget; robustness: "
+        "delay, loss and wind ramped to failure (issue 12); paper: the earlier paper-vs-tuned "
+        "comparison (history)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds per controller (paper: default 5; study: evaluation seeds, default 20; "
+        "robustness: per level, default 2)",
+    )
+    parser.add_argument("--quick", action="store_true", help="a small, short run (CI)")
     parser.add_argument("--out", metavar="DIR", default=None, help="the run directory")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    parser.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool of --jobs (default); ray: Ray tasks (pip install "
+        "'dmrac[cluster]')",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="--engine ray: the cluster to join (auto: the one this machine's `ray start` "
+        "joined); omitted: a private local Ray of --jobs CPUs",
+    )
+    parser.add_argument(
+        "--parts",
+        default=None,
+        help="study: comma-separated parts (evaluation, attitude, sweeps, retention, "
+        "ablations; default all)",
+    )
+    parser.add_argument(
+        "--settings",
+        type=Path,
+        default=None,
+        help="study, robustness: the tuned settings file (default "
+        "dmrac/experiment/settings.toml); tune: where to write them besides --out (e.g. that "
+        "file)",
+    )
+    parser.add_argument(
+        "--trials", type=int, default=None, help="tune: trials per controller (default: config)"
+    )
     parser.add_argument(
         "--variants",
         default=None,
@@ -43,8 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--controllers",
         default=None,
-        help="comma-separated controllers (default: the study's; a probe flies fewer; "
-        "mrac_position, gpmrac_position: the baselines in the position configuration)",
+        help="comma-separated controllers (paper: default the study's; a probe flies fewer; "
+        "mrac_position, gpmrac_position: the baselines in the position configuration; "
+        "tune: default every controller with parameters; robustness: default the config's)",
     )
     parser.add_argument(
         "--duration",
@@ -53,51 +107,95 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="fly-phase seconds per run (default: the config's, 30 s with --quick)",
     )
-    parser.add_argument("--config", type=Path, default=None, help="experiment TOML file")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="experiment TOML file (paper: paper.toml; study, tune: study.toml; robustness: "
+        "robustness.toml, its runs from study.toml)",
+    )
+    parser.add_argument(
+        "--impairments",
+        default=None,
+        help="robustness: comma-separated ramps (delay, loss, wind; default all)",
+    )
 
 
-def _worker_init() -> None:
-    import torch
+def run(args: argparse.Namespace) -> int:
+    if args.jobs < 1:
+        raise UserError("--jobs must be at least 1")
+    if args.impairments is not None and args.study != "robustness":
+        raise UserError("--impairments: only the robustness study ramps impairments")
+    if args.study == "paper":
+        return run_paper(args)
+    from rich.console import Console
 
-    torch.set_num_threads(1)  # one BLAS/torch thread per run: the runs are the parallelism
+    from dmrac.experiment import study as study_config
+    from dmrac.experiment.engine import make_executor
+
+    if args.seeds is not None and args.seeds < 1:
+        raise UserError("--seeds must be at least 1")
+    if args.duration is not None and not args.duration > 0.0:
+        raise UserError(f"--duration must be positive, got {args.duration}")
+    settings = args.settings if args.study in ("study", "robustness") else None
+    cfg = study_config.load(None if args.study == "robustness" else args.config, settings)
+    out = Path(args.out or f"runs/experiment-{args.study}-{time.strftime('%Y%m%d-%H%M%S')}")
+    args.out = str(out)
+    console = Console(stderr=True)
+    if args.study == "study":
+        from dmrac.experiment.evaluate import run_study
+    elif args.study == "robustness":
+        from dmrac.experiment.robustness import load_plan, run_robustness
+
+        plan = load_plan(args, cfg, args.config)  # refused before any worker starts
+    else:
+        names = _tune_names(cfg, args.controllers)
+    executor = make_executor(args.engine, args.jobs, args.address)
+    try:
+        if args.study == "study":
+            return run_study(args, cfg, executor, console)
+        if args.study == "robustness":
+            return run_robustness(args, cfg, plan, executor, console)
+        return _run_tune(args, cfg, names, executor, out, console)
+    finally:
+        executor.close()
 
 
-def _fly(spec):
-    from dmrac.experiment.flight import fly_one
+def _tune_names(cfg, selection: str | None) -> list[str]:
+    from dmrac.experiment.study import ROLES, role_of
 
-    return fly_one(spec)
+    if selection is None:
+        return [n for n in ROLES if n in cfg.search]
+    names = selection.split(",")
+    for name in names:
+        role_of(name)  # unknown ones are refused here
+    return names
 
 
-def _execute(specs, jobs: int, on_done) -> list:
-    """Run ``specs`` in ``jobs`` processes; a spec with ``checkpoint_in`` waits for the run
-    that writes it. ``on_done(result_or_exc, spec)`` is called as each finishes."""
-    import multiprocessing
+def _run_tune(args, cfg, names, executor, out: Path, console) -> int:
+    from dmrac.experiment.tuning import tune
 
-    writers = {s.checkpoint_out: s for s in specs if s.checkpoint_out is not None}
-    waiting = [s for s in specs if s.checkpoint_in in writers]
-    ready = [s for s in specs if s not in waiting]
-    results = []
-    ctx = multiprocessing.get_context("spawn")  # no forked copies of threads or sockets
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init) as pool:
-        running: dict[Future, Any] = {pool.submit(_fly, s): s for s in ready}
-        while running:
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                spec = running.pop(future)
-                try:
-                    result = future.result()
-                except Exception as exc:  # a failed run is reported, the others go on
-                    result = exc
-                results.append((spec, result))
-                on_done(result, spec)
-                for dep in [w for w in waiting if w.checkpoint_in == spec.checkpoint_out]:
-                    waiting.remove(dep)
-                    if isinstance(result, Exception):
-                        results.append((dep, RuntimeError(f"trainer run failed: {result}")))
-                        on_done(results[-1][1], dep)
-                    else:
-                        running[pool.submit(_fly, dep)] = dep
-    return results
+    trials = int(cfg.data["tuning"]["trials"]) if args.trials is None else args.trials
+    if trials < 1:
+        raise UserError("--trials must be at least 1")
+    duration = float(cfg.data["tuning"]["duration_s"])
+    if args.quick:
+        duration = float(cfg.data["quick_duration_s"])
+    if args.duration is not None:
+        duration = args.duration
+    out.mkdir(parents=True, exist_ok=True)
+    result = tune(cfg, names, trials, duration, executor, out, console)
+    if args.settings is not None:
+        args.settings.write_text((out / "settings.toml").read_text())
+    meta = result["meta"]
+    console.print(
+        f"{trials} trials x {len(names)} controllers in {meta['wall_s']:.0f} s "
+        f"({meta['wall_s_per_trial_round']:.1f} s per round of one trial each) on "
+        f"{meta['engine']}; best mean RMS: "
+        + ", ".join(f"{n} {v:.3f} m" for n, v in meta["best_objective"].items())
+    )
+    console.print(f"trials and settings: {out}")
+    return 0
 
 
 def _table(summary: dict[str, Any], metrics: tuple[str, ...]) -> str:
@@ -115,13 +213,13 @@ def _table(summary: dict[str, Any], metrics: tuple[str, ...]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def run_paper(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from dmrac.experiment import config as experiment_config
+    from dmrac.experiment.engine import ProgressLine, RunFailure, make_executor
     from dmrac.experiment.figures import write_figures
-    from dmrac.experiment.metrics import METRICS, aggregate
+    from dmrac.metrics import STUDY_METRICS, aggregate
 
     cfg = experiment_config.load(args.config)
     seeds = 1 if args.quick else (cfg.seeds if args.seeds is None else args.seeds)
@@ -145,27 +243,22 @@ def run(args: argparse.Namespace) -> int:
     specs = cfg.specs(out, seeds, duration, variants, names)
 
     console = Console(stderr=True)
+    executor = make_executor(args.engine, args.jobs, args.address)
     wall0 = time.perf_counter()
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-    ) as progress:
-        task = progress.add_task("runs", total=len(specs))
+    try:
+        with ProgressLine(console, len(specs)) as line:
 
-        def on_done(result, spec) -> None:
-            tag = f"{spec.variant}/seed{spec.seed}/{spec.controller}"
-            if isinstance(result, Exception):
-                progress.console.print(f"[red]{tag}: failed: {result}")
-            progress.update(task, advance=1, description=tag)
+            def on_done(spec, result) -> None:
+                line.done(f"{spec.variant}/seed{spec.seed}/{spec.controller}", result)
 
-        results = _execute(specs, args.jobs, on_done)
+            results = executor.run(specs, on_done)
+    finally:
+        engine = executor.describe()
+        executor.close()
     wall = time.perf_counter() - wall0
 
     def flown(result) -> bool:
-        return not isinstance(result, Exception) and result.flew_trajectory
+        return not isinstance(result, RunFailure) and result.flew_trajectory
 
     tables: dict[str, dict[str, Any]] = {}
     left_out: dict[str, dict[str, int]] = {}
@@ -179,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
         tables[variant], left_out[variant] = table, missing
     per_run: list[dict[str, Any]] = []
     for spec, result in sorted(results, key=lambda sr: (sr[0].variant, sr[0].seed)):
-        if isinstance(result, Exception):
+        if isinstance(result, RunFailure):
             per_run.append({**_spec_info(spec), "outcome": "error", "error": str(result)})
         else:
             info = asdict(result)
@@ -196,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         "left_out_runs": left_out,  # per variant: runs whose fly phase did not complete
         "wall_s": wall,
         "jobs": args.jobs,
+        "engine": engine,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "runs.json").write_text(json.dumps(per_run, indent=1, default=str) + "\n")
@@ -204,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(specs)} runs in {wall:.0f} s wall with {args.jobs} jobs\n"
     ]
     for variant, table in tables.items():
-        md += [f"### `{variant}`\n", _table(table, METRICS), ""]
+        md += [f"### `{variant}`\n", _table(table, STUDY_METRICS), ""]
         if left_out[variant]:
             md += [f"left out (fly phase incomplete): {left_out[variant]}", ""]
     (out / "results.md").write_text("\n".join(md) + "\n")
@@ -212,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
     for variant in variants:
         fig_runs = {}
         for spec, result in results:
-            if spec.variant == variant and spec.seed == 0 and not isinstance(result, Exception):
+            if spec.variant == variant and spec.seed == 0 and not isinstance(result, RunFailure):
                 flown = json.loads((result.run_dir / "summary.json").read_text())
                 if flown.get("fly_start_s") is not None and flown.get("fly_end_s") is not None:
                     window = (flown["fly_start_s"], flown["fly_end_s"])

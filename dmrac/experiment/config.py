@@ -10,12 +10,13 @@ companion config is checked by building a :class:`~dmrac.companion.config.Compan
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from dmrac.companion.config import CONFIGURATIONS, CompanionConfig
-from dmrac.configtools import integer, merge, number, read_toml
+from dmrac.configtools import Sections, Spec, choice, fail, merge, param, read_toml, subtable, text
 from dmrac.errors import ConfigError, UserError
 from dmrac.experiment.flight import FlightSpec
 
@@ -61,63 +62,54 @@ FROZEN = "dmrac_frozen_circle"
 RUN_COST: dict[str, float] = {name: 8.0 if name in TRAINERS else 1.0 for name in ROLES}
 
 
-@dataclass(frozen=True)
-class ExperimentConfig:
-    scenario: str
-    duration_s: float
-    quick_duration_s: float
-    seeds: int
-    skip_s: float
-    training: dict[str, Any]
-    retention: dict[str, Any]
-    companion: dict[str, Any]
-    variants: dict[str, dict[str, Any]]
-    frozen_from: dict[str, str]
-    by_configuration: dict[str, dict[str, dict[str, Any]]]
+def _variants(key: str, value: Any, spec: Spec) -> dict[str, dict[str, Any]]:
+    """The ``variants`` table: per variant its ``companion`` table, ``frozen_from`` (one of
+    :data:`TRAINERS`) and the per-configuration tables, each filled in."""
+    if not isinstance(value, Mapping) or not value:
+        raise fail(key, "a table of variants", value)
+    out = {}
+    for name, variant in value.items():
+        where = f"{key}.{name}"
+        variant = subtable(where, variant, spec)
+        extra = set(variant) - {"companion", "frozen_from", *CONFIGURATIONS}
+        if extra:
+            raise ConfigError(f"config {where}: unknown keys {sorted(extra)}")
+        out[name] = {
+            "companion": subtable(f"{where}.companion", variant.get("companion", {}), spec),
+            "frozen_from": choice(
+                f"{where}.frozen_from", variant.get("frozen_from", "dmrac"), TRAINERS
+            ),
+            **{c: subtable(f"{where}.{c}", variant.get(c, {}), spec) for c in CONFIGURATIONS},
+        }
+    return out
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
-        known = set(cls.__dataclass_fields__) - {"frozen_from", "by_configuration"}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"config {key}: unknown key (known: {sorted(known)})")
-        missing = known - set(data) - {"companion"}
-        if missing:
-            raise ConfigError(f"config: missing keys {sorted(missing)}")
-        seeds = integer("seeds", data["seeds"], lo=1)
-        variants = data["variants"]
-        if not isinstance(variants, dict) or not variants:
-            raise ConfigError(f"config variants: expected a table of variants, got {variants!r}")
-        for name, variant in variants.items():
-            extra = set(variant) - {"companion", "frozen_from", *CONFIGURATIONS}
-            if extra:
-                raise ConfigError(f"config variants.{name}: unknown keys {sorted(extra)}")
-        skip_s = number("skip_s", data["skip_s"], nonneg=True)
-        cfg = cls(
-            scenario=str(data["scenario"]),
-            duration_s=number("duration_s", data["duration_s"], positive=True),
-            quick_duration_s=number("quick_duration_s", data["quick_duration_s"], positive=True),
-            seeds=seeds,
-            skip_s=skip_s,
-            training=dict(data["training"]),
-            retention=dict(data["retention"]),
-            companion=dict(data.get("companion", {})),
-            variants={k: dict(v.get("companion", {})) for k, v in variants.items()},
-            frozen_from={k: v.get("frozen_from", "dmrac") for k, v in variants.items()},
-            by_configuration={
-                k: {c: dict(v.get(c, {})) for c in CONFIGURATIONS} for k, v in variants.items()
-            },
-        )
-        for variant, trainer in cfg.frozen_from.items():
-            if trainer not in TRAINERS:
-                raise ConfigError(
-                    f"config variants.{variant}.frozen_from: expected one of {list(TRAINERS)}, "
-                    f"got {trainer!r}"
-                )
-        for variant in cfg.variants:  # validate every run's companion config once, here
+
+@dataclass(frozen=True, kw_only=True)
+class ExperimentConfig(Sections):
+    """``paper.toml``: the study's plant scenario, fly-phase durations [s] (``--quick``:
+    the short one), seeds, metrics skip [s], the training and retention trajectories
+    (companion ``trajectory`` tables), the companion table of every run and the variants;
+    every key but ``companion`` is required."""
+
+    scenario: str = param(kind=text, doc="plant scenario of every run")
+    duration_s: float = param(positive=True, unit="s", doc="fly phase per run")
+    quick_duration_s: float = param(positive=True, unit="s", doc="fly phase with --quick")
+    seeds: int = param(integer=True, lo=1)
+    skip_s: float = param(nonneg=True, unit="s", doc="metrics start this far into the fly phase")
+    training: dict[str, Any] = param(kind=subtable, doc="trajectory of the training runs")
+    retention: dict[str, Any] = param(kind=subtable, doc="trajectory of the frozen run")
+    companion: dict[str, Any] = param({}, kind=subtable, doc="companion table of every run")
+    variants: dict[str, dict[str, Any]] = param(kind=_variants)
+
+    @property
+    def frozen_from(self) -> dict[str, str]:
+        """Per variant, the trainer whose network the frozen run flies."""
+        return {k: v["frozen_from"] for k, v in self.variants.items()}
+
+    def check(self) -> None:
+        for variant in self.variants:  # validate every run's companion config once, here
             for name in ROLES:
-                CompanionConfig.from_dict(cfg.companion_dict(variant, name, cfg.duration_s, 0))
-        return cfg
+                CompanionConfig.from_dict(self.companion_dict(variant, name, self.duration_s, 0))
 
     def companion_dict(
         self, variant: str, name: str, duration_s: float, seed: int
@@ -137,7 +129,7 @@ class ExperimentConfig:
             "adaptive": adaptive,
         }
         variant_cfg = merge(
-            self.variants[variant], self.by_configuration[variant][role.configuration]
+            self.variants[variant]["companion"], self.variants[variant][role.configuration]
         )
         return merge(merge(self.companion, variant_cfg), run)
 
@@ -195,6 +187,21 @@ class ExperimentConfig:
                         )
                     )
         return sorted(specs, key=lambda s: -RUN_COST[s.controller])
+
+
+#: the companion sections a study role sets when ``dmrac fly --controller ROLE`` names it
+ROLE_SECTIONS = ("controller", "adaptive", "outer_loop")
+
+
+def role_settings(name: str, variant: str = "tuned") -> dict[str, Any]:
+    """The companion settings (controller, adaptive core, outer loop) with which the study's
+    ``variant`` flies role ``name`` (e.g. ``dmrac_position``), for ``dmrac fly``."""
+    cfg = load()
+    if name not in ROLES or ROLES[name].frozen:
+        flyable = [n for n, r in ROLES.items() if not r.frozen]
+        raise UserError(f"unknown study controller {name!r}; known: {', '.join(flyable)}")
+    run = cfg.companion_dict(variant, name, cfg.duration_s, seed=0)
+    return {key: run[key] for key in ROLE_SECTIONS if key in run}
 
 
 def load(path: Path | None = None) -> ExperimentConfig:

@@ -5,6 +5,13 @@ fig1_trajectories.png   horizontal plane: reference and TRUE path of DMRAC, MRAC
 fig2_roll_pitch.png     roll and pitch (TRUE) against the reference model's
 fig3_position_errors.png  |p_true - p_ref| over time, every controller
 fig4_dnn_losses.png     DNN training / validation / test loss against epochs, per round
+
+and the fair study's (:func:`write_study_figures`, from its summary.json):
+
+sweep_SWEEP.png         RMS position error against the swept plant parameter (wind speed,
+                        ...), one line per controller, a cross where it failed
+forest_paired.png       paired difference of RMS position error (controller minus DMRAC of
+                        its configuration) with its bootstrap 95 % CI, per controller
 """
 
 from __future__ import annotations
@@ -14,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dmrac.companion import rotations as rot
+from dmrac import rotations as rot
+from dmrac.metrics import inner_reference_prefix
 
 FIG1 = ("baseline", "mrac", "gpmrac", "dmrac", "dmrac_position")
 FROZEN = "dmrac_frozen_circle"
@@ -39,7 +47,7 @@ def _series(run_dir: Path, window: tuple[float, float], configuration: str):
     quat = td[idx][:, [tn.index(c) for c in ("qw", "qx", "qy", "qz")]]
     euler = np.array([rot.quaternion_to_euler(q) for q in quat])
     ref = data[sel][:, [names.index(f"ref_p{i}") for i in range(3)]]
-    rm = "ctl_x_rm" if configuration == "attitude" else "att_ref"  # as in metrics.py
+    rm = inner_reference_prefix(configuration)
     att_rm = data[sel][:, [names.index(f"{rm}{i}") for i in range(2)]]
     return t[sel] - window[0], ref, pos, euler, att_rm
 
@@ -129,6 +137,63 @@ def write_figures(
             f"{trainer} DNN, {len(rounds)} rounds of {len(rounds[0]['losses']['train'])} epochs"
         )
         written.append(out / "fig4_dnn_losses.png")
+        fig.savefig(written[-1], dpi=DPI)
+        plt.close(fig)
+    return written
+
+
+def write_study_figures(out: Path, summary: dict) -> list[Path]:
+    """The sweeps' and the paired comparisons' figures of a study summary; returns the
+    files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for sweep, data in summary.get("sweeps", {}).items():
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        x = np.array(data["values"])
+        for i, (name, row) in enumerate(data["controllers"].items()):
+            y = np.array(row["rms_position_error_m"])
+            style = "-" if name.endswith("_position") else "--"
+            (line,) = ax.semilogy(
+                x, y, style, marker="o", ms=3, lw=1, color=plt.cm.tab20(i % 20), label=name
+            )
+            bad = np.array(row["failed"])
+            ax.semilogy(x[bad], y[bad], "x", ms=7, color=line.get_color())
+        ax.set_xlabel(data["key"])
+        ax.set_ylabel("RMS position error [m] (x: failed)")
+        ax.set_title(f"sweep: {sweep}")
+        ax.legend(fontsize=6, ncol=2)
+        written.append(out / f"sweep_{sweep}.png")
+        fig.savefig(written[-1], dpi=DPI)
+        plt.close(fig)
+    rows = []
+    for block, label in ((summary, ""), (summary.get("attitude", {}), " (attitude scen.)")):
+        for name, metrics in block.get("paired", {}).items():
+            cell = metrics["rms_position_error_m"]
+            if cell["mean_diff"] is not None and cell["ci95"] is not None:
+                rows.append((f"{name} - {metrics['reference']}{label}", cell))
+    for name, data in summary.get("ablations", {}).items():
+        if "paired" in data:
+            cell = data["paired"]["rms_position_error_m"]
+            if cell["mean_diff"] is not None and cell["ci95"] is not None:
+                rows.append((f"ablation {name} - dmrac_position", cell))
+    if rows:
+        rows.reverse()  # the first row at the top
+        fig, ax = plt.subplots(figsize=(8, 0.3 * len(rows) + 1.2))
+        for i, (_, cell) in enumerate(rows):
+            low, high = cell["ci95"]
+            ax.plot([low, high], [i, i], "-", color="C0", lw=1.5)
+            ax.plot(cell["mean_diff"], i, "o", color="C0", ms=4)
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_yticks(range(len(rows)))
+        ax.set_yticklabels([r[0] for r in rows], fontsize=7)
+        ax.set_xlabel("paired difference of RMS position error [m] (> 0: DMRAC better)")
+        fig.tight_layout()
+        written.append(out / "forest_paired.png")
         fig.savefig(written[-1], dpi=DPI)
         plt.close(fig)
     return written

@@ -1,373 +1,242 @@
-"""PX4's commander and navigator, as far as this plant flies: arming, modes, offboard, failsafe.
+"""The autopilot emulation: the interface the Engine wires and the core both personalities share.
 
-Modes with behaviour (targets for the flight-control cascade of the vehicle model):
+A *personality* plays one real autopilot's side of MAVLink and its mode logic:
+:class:`dmrac.plant_sitl.px4_commander.Px4Commander` (PX4's commander and navigator, the
+default) and :class:`dmrac.plant_sitl.ardupilot_copter.CopterModes` (ArduCopter's modes).
+Both steer the same flight-control cascade of the vehicle model with the same targets
+(:mod:`dmrac.plant_sitl.navigation`, the cascade's PositionTarget / AttitudeTarget); what
+the Engine, the telemetry and the parameter service ask of one is :class:`Personality`.
 
-- POSCTL and HOLD hold the position and heading where the mode was entered (with no sticks,
-  PX4's Position mode holds too); entered on the ground they keep the motors at idle.
-- TAKEOFF climbs at MPC_TKO_SPEED to MIS_TAKEOFF_ALT above home (or NAV_TAKEOFF's
-  altitude) and switches to HOLD once within NAV_MC_ALT_RAD of it, as PX4's navigator.
-- LAND descends at MPC_LAND_SPEED over the point where it was engaged; LAND prevents arming.
-- OFFBOARD follows the last valid setpoint. Entry is refused unless setpoints have streamed
-  for over 1 s at over 2 Hz (PX4's documented rule; PX4 itself already accepts one fresh
-  setpoint, so MAVSDK's "set, then start at once" needs a 1 s wait here); in OFFBOARD,
-  COM_OF_LOSS_T without a setpoint triggers the COM_OBL_RC_ACT action (Position, Land, Hold).
-
-Auto-disarm as PX4: COM_DISARM_LAND seconds after touchdown, COM_DISARM_PRFLT seconds after
-arming without a takeoff. Home is set on arming (on the ground), as PX4 does.
+The core (:class:`AutopilotCore`) holds what both need: the vehicle, the 50 Hz cycle, the
+battery, home, the boot clock (position valid, ready to arm) and the estimator's local
+frame, whose origin sits ``local_offset_ned`` below (NED) the true one: a local value is
+the true value plus the offset, so a setpoint in the local frame is flown where the
+autopilot's estimate says it is.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
 from dmrac.plant_sitl.battery import Battery
-from dmrac.plant_sitl.config import OBL_ACT_HOLD, OBL_ACT_LAND, OBL_ACT_POSITION
-from dmrac.plant_sitl.parameters import ParamTable
-from dmrac.protocols import setpoints
+from dmrac.plant_sitl.endpoint import Peer
 from dmrac.protocols.geo import Home
 from dmrac.protocols.mavlink import mavlink2
-from dmrac.protocols.px4 import FlightMode, mode_from_numbers
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
-REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED  # PX4's answer to a denied transition
+TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 DENIED = mavlink2.MAV_RESULT_DENIED
-FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that overrides the checks
+UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
+FAILED = mavlink2.MAV_RESULT_FAILED
 
-UPDATE_PERIOD_S = 0.02  # commander / navigator cycle
-STREAM_GAP_S = 0.5  # setpoints further apart than this (< 2 Hz) break the stream
-STREAM_MIN_S = 1.0  # the stream must have lasted longer than this before OFFBOARD
+UPDATE_PERIOD_S = 0.02  # commander / navigator cycle (simulated)
+TEXT_REPEAT_S = 1.0  # the same complaint about a setpoint stream at most once a second (wall)
 
-FLYABLE = (
-    FlightMode.POSCTL,
-    FlightMode.HOLD,
-    FlightMode.TAKEOFF,
-    FlightMode.LAND,
-    FlightMode.OFFBOARD,
-)
-PREVENTS_ARMING = (FlightMode.LAND,)
-OFFBOARD_LOSS_MODE = {
-    OBL_ACT_POSITION: FlightMode.POSCTL,
-    OBL_ACT_LAND: FlightMode.LAND,
-    OBL_ACT_HOLD: FlightMode.HOLD,
-}
-
-_NAN3 = np.full(3, math.nan)
+Notify = Callable[[str, int], None]
+#: a command handler: the seven parameters and the request -> one MAV_RESULT, or several
+#: results to be acknowledged in order (PX4's receiver acks DO_SET_MODE before the commander)
+CommandHandler = Callable[[tuple[float, ...], Any], "int | tuple[int, ...]"]
 
 
-class Autopilot:
-    """Mode/arming/offboard state machine; sets the targets of ``sim`` (the vehicle model)."""
+class Personality(Protocol):
+    """What the Engine, Telemetry and Plant use of an autopilot personality."""
+
+    name: str  # "px4" | "ardupilot"
+    mav_autopilot: int  # HEARTBEAT.autopilot
+    statustext_needs_gcs: bool  # STATUSTEXT only to peers wants_statustext() names
+    local_origin_offset: bool  # the local frame's origin is offset from the vehicle at rest
+    local_needs_origin: bool  # LOCAL_POSITION_NED only once origin_valid
+    params: Any  # dmrac.plant_sitl.parameters.ParamTable
+    home_valid: bool
+    origin_valid: bool
+
+    @property
+    def mode(self) -> Any: ...  # the personality's mode enum member
+
+    @property
+    def mode_name(self) -> str: ...
+
+    @property
+    def armed(self) -> bool: ...
+
+    @property
+    def landed_state(self) -> int: ...  # MAV_LANDED_STATE
+
+    def heartbeat_fields(self) -> tuple[int, int, int]: ...  # base_mode, custom_mode, state
+
+    def prearm_ok(self) -> bool: ...  # SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health
+
+    def home_global(self) -> tuple[float, float, float]: ...
+
+    def home_local(self) -> np.ndarray: ...
+
+    def commands(self) -> dict[int, CommandHandler]: ...
+
+    def check_command_int(self, msg) -> int | None: ...  # a refusal of a COMMAND_INT, or None
+
+    def on_message(self, msg, peer: Peer) -> None: ...  # setpoints (for us), heartbeats, ...
+
+    def on_set_mode(self, msg) -> tuple[int, ...]: ...  # SET_MODE -> DO_SET_MODE acks to send
+
+    def handles(self) -> tuple[str, ...]: ...  # the message types on_message takes
+
+    def wants_statustext(self, peer: Peer) -> bool: ...
+
+    def update(self) -> None: ...
+
+
+class Services(Protocol):
+    """What a personality may ask of the telemetry (the Engine sets ``core.services``)."""
+
+    def announce(self, name: str) -> None:
+        """Send the message ``name`` (e.g. HOME_POSITION) to every peer now."""
+
+    def set_rate_hz(self, link_index: int, names: tuple[str, ...], rate_hz: float) -> None:
+        """Stream ``names`` on link ``link_index`` at ``rate_hz`` (0: off)."""
+
+
+class AutopilotCore:
+    """The vehicle, clock, battery, home and local frame a personality works on."""
 
     def __init__(
         self,
         sim,
-        params: ParamTable,
         origin: Home,
         battery: Battery,
         stats: Counter,
-        notify: Callable[[str, int], None],
+        notify: Notify,
+        local_offset_ned: np.ndarray,
     ):
-        from dmrac.plant_sitl.model import AttitudeTarget, PositionTarget
-
-        self._position_target = PositionTarget
-        self._attitude_target = AttitudeTarget
         self.sim = sim
-        self.params = params
         self.origin = origin
         self.battery = battery
-        self._stats = stats
+        self.stats = stats
         self._notify = notify
-        self.mode = FlightMode.HOLD
-        self.home_ned = np.zeros(3)
-        self._hold: tuple[np.ndarray, float] | None = None  # position, yaw; None: idle
-        self._takeoff_alt_amsl_m = math.nan  # NAV_TAKEOFF's altitude; NaN: MIS_TAKEOFF_ALT
-        self._climb: tuple[np.ndarray, float, float, float] | None = None  # p0, yaw, t0, z_goal
-        self._land: tuple[np.ndarray, float] | None = None  # position (z NaN), yaw
-        self._offboard_target = None
-        self._sp_first_s = -math.inf
-        self._sp_last_s = -math.inf
-        self._armed_at_s = 0.0
-        self._landed_since_s: float | None = None
-        self._has_flown = False
+        self.local_offset_ned = np.asarray(local_offset_ned, dtype=float)
+        self.home_ned = np.zeros(3)  # true frame
+        self.home_valid = False
+        self.origin_valid = False
         self._next_update_s = 0.0
         self._last_update_s = 0.0
+        self._text_times: dict[str, float] = {}
+        self.services: Services | None = None
+        self.params: Any = None  # the personality's ParamTable
 
-    # -- what telemetry reports ------------------------------------------------------------
+    def p(self, name: str) -> float:
+        """A parameter's value now."""
+        return self.params.get(name)
+
+    @property
+    def mode_name(self) -> str:
+        return self.mode.name
+
+    # -- the vehicle -----------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        return self.sim.time_s
 
     @property
     def armed(self) -> bool:
         return bool(self.sim.armed)
 
-    @property
-    def landed_state(self) -> int:
-        if self.sim.state.landed:
-            return mavlink2.MAV_LANDED_STATE_ON_GROUND
-        if self.mode is FlightMode.TAKEOFF and self.armed:
-            return mavlink2.MAV_LANDED_STATE_TAKEOFF
-        if self.mode is FlightMode.LAND and self.armed:
-            return mavlink2.MAV_LANDED_STATE_LANDING
-        return mavlink2.MAV_LANDED_STATE_IN_AIR
+    def position(self) -> np.ndarray:
+        return np.array(self.sim.state.position_ned_m, dtype=float)
+
+    def yaw(self) -> float:
+        return float(self.sim.state.euler_rad[2])
+
+    def landed(self) -> bool:
+        return bool(self.sim.state.landed)
+
+    def to_true(self, local_ned) -> np.ndarray:
+        """A point of the estimator's local frame in the true frame (NaN components stay)."""
+        return np.asarray(local_ned, dtype=float) - self.local_offset_ned
+
+    def to_local(self, true_ned) -> np.ndarray:
+        return np.asarray(true_ned, dtype=float) + self.local_offset_ned
 
     def home_global(self) -> tuple[float, float, float]:
         return self.origin.to_global(*self.home_ned)
 
-    def offboard_ready(self) -> bool:
-        """Setpoints have streamed for over STREAM_MIN_S at over 2 Hz, up to now."""
-        t = self.sim.time_s
-        return t - self._sp_last_s <= STREAM_GAP_S and self._sp_last_s - self._sp_first_s > (
-            STREAM_MIN_S
-        )
+    def home_local(self) -> np.ndarray:
+        return self.to_local(self.home_ned)
 
-    # -- commands (each returns a MAV_RESULT) ----------------------------------------------
+    def set_home_here(self) -> None:
+        self.home_ned = self.position()
+        self.home_valid = True
 
-    def cmd_arm_disarm(self, p: tuple[float, ...]) -> int:
-        action = round(p[0])  # NaN raises: the command is denied
-        if action not in (0, 1):
-            return DENIED
-        force = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC  # MAVSDK sends NaN
-        return self.arm(force) if action == 1 else self.disarm(force, "by external command")
-
-    def cmd_set_mode(self, p: tuple[float, ...]) -> int:
-        if not int(p[0]) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._notify("Mode change denied: only PX4 custom modes are supported", 4)
-            return DENIED
-        mode = mode_from_numbers(int(p[1]), int(p[2]))
-        if mode is None or mode not in FLYABLE:
-            name = mode.name if mode is not None else f"{int(p[1])}/{int(p[2])}"
-            self._notify(f"Mode change denied: {name} is not supported", 4)
-            return DENIED
-        self._takeoff_alt_amsl_m = math.nan
-        return self.set_mode(mode)
-
-    def cmd_takeoff(self, p: tuple[float, ...]) -> int:
-        self._takeoff_alt_amsl_m = p[6] if math.isfinite(p[6]) else math.nan
-        return self.set_mode(FlightMode.TAKEOFF)
-
-    def cmd_land(self, p: tuple[float, ...]) -> int:
-        return self.set_mode(FlightMode.LAND)
-
-    # -- state machine ---------------------------------------------------------------------
-
-    def arm(self, force: bool = False) -> int:
-        if self.armed:
-            return ACCEPTED
-        if not force:
-            if self.mode in PREVENTS_ARMING:
-                self._notify(f"Arming denied: {self.mode.name} mode prevents arming", 4)
-                return REJECTED
-            if self.mode is FlightMode.OFFBOARD and not self.offboard_ready():
-                self._notify("Arming denied: no offboard setpoint stream", 4)
-                return REJECTED
-        state = self.sim.state
-        if state.landed:
-            self.home_ned = np.array(state.position_ned_m, dtype=float)
-        self.sim.arm()
-        self._armed_at_s = self.sim.time_s
-        self._landed_since_s = None
-        self._has_flown = False
-        if self.mode is FlightMode.TAKEOFF:
-            self._start_climb()
-        self._notify("Armed by external command", 6)
-        self._apply()
-        return ACCEPTED
-
-    def disarm(self, force: bool, reason: str) -> int:
-        if not self.armed:
-            return ACCEPTED
-        if not force and not self.sim.state.landed:
-            self._notify("Disarming denied: not landed", 4)
-            return REJECTED
-        self.sim.disarm()
-        self._climb = None
-        self._notify(f"Disarmed {reason}", 6)
-        self._apply()
-        return ACCEPTED
-
-    def set_mode(self, mode: FlightMode) -> int:
-        if mode is FlightMode.OFFBOARD and self.mode is not FlightMode.OFFBOARD:
-            if not self.offboard_ready() or self._offboard_target is None:
-                self._notify("Switching to Offboard is currently not possible", 4)
-                return REJECTED
-        self._enter(mode)
-        return ACCEPTED
-
-    def _enter(self, mode: FlightMode) -> None:
-        state = self.sim.state
-        yaw = float(state.euler_rad[2])
-        self.mode = mode
-        self._climb = None
-        if mode in (FlightMode.HOLD, FlightMode.POSCTL):
-            airborne = self.armed and not state.landed
-            self._hold = (np.array(state.position_ned_m, dtype=float), yaw) if airborne else None
-        elif mode is FlightMode.TAKEOFF:
-            if self.armed:
-                self._start_climb()
-        elif mode is FlightMode.LAND:
-            p = np.array(state.position_ned_m, dtype=float)
-            p[2] = math.nan
-            self._land = (p, yaw)
-        self._apply()
-
-    def _start_climb(self) -> None:
-        state = self.sim.state
-        p0 = np.array(state.position_ned_m, dtype=float)
-        if math.isfinite(self._takeoff_alt_amsl_m):
-            z_goal = self.origin.alt_m - self._takeoff_alt_amsl_m
-        else:
-            z_goal = self.home_ned[2] - self.params.get("MIS_TAKEOFF_ALT")
-        self._climb = (p0, float(state.euler_rad[2]), self.sim.time_s, min(z_goal, p0[2]))
-
-    def _climb_target(self, t: float):
-        p0, yaw, t0, z_goal = self._climb
-        speed = self.params.get("MPC_TKO_SPEED")
-        z_sp = max(z_goal, p0[2] - speed * (t - t0))
-        vz = -speed if z_sp > z_goal else 0.0
-        return self._position_target(
-            position_ned_m=np.array([p0[0], p0[1], z_sp]),
-            velocity_ned_m_s=np.array([math.nan, math.nan, vz]),
-            accel_ned_m_s2=_NAN3,
-            yaw_rad=yaw,
-            yaw_rate_rad_s=math.nan,
-        )
-
-    def _hold_target(self, position: np.ndarray, yaw: float):
-        return self._position_target(
-            position_ned_m=position,
-            velocity_ned_m_s=_NAN3,
-            accel_ned_m_s2=_NAN3,
-            yaw_rad=yaw,
-            yaw_rate_rad_s=math.nan,
-        )
-
-    def _apply(self) -> None:
-        """Give the flight controller the target of the current mode."""
-        target = None
-        if self.armed:
-            mode = self.mode
-            if mode in (FlightMode.HOLD, FlightMode.POSCTL) and self._hold is not None:
-                target = self._hold_target(*self._hold)
-            elif mode is FlightMode.TAKEOFF and self._climb is not None:
-                target = self._climb_target(self.sim.time_s)
-            elif mode is FlightMode.LAND and self._land is not None:
-                land_speed = self.params.get("MPC_LAND_SPEED")
-                target = self._position_target(
-                    position_ned_m=self._land[0],
-                    velocity_ned_m_s=np.array([math.nan, math.nan, land_speed]),
-                    accel_ned_m_s2=_NAN3,
-                    yaw_rad=self._land[1],
-                    yaw_rate_rad_s=math.nan,
-                )
-            elif mode is FlightMode.OFFBOARD:
-                target = self._offboard_target
+    def engage(self, target) -> None:
+        """Fly ``target`` (a cascade target) from the next step; None: idle / hold."""
         self.sim.set_target(target)
 
-    def update(self) -> None:
-        """One commander / navigator cycle, at UPDATE_PERIOD_S of simulated time."""
-        t = self.sim.time_s
+    def motors_on(self) -> None:
+        self.sim.arm()
+
+    def motors_off(self) -> None:
+        self.sim.disarm()
+
+    # -- messages --------------------------------------------------------------------------
+
+    def notify(self, text: str, severity: int) -> None:
+        self._notify(text, severity)
+
+    def notify_rate_limited(self, text: str, severity: int) -> None:
+        """``text``, unless the same text went out less than TEXT_REPEAT_S (wall) ago: a
+        bad 50 Hz setpoint stream complains, it does not flood the link."""
+        now = time.monotonic()
+        if now - self._text_times.get(text, -math.inf) >= TEXT_REPEAT_S:
+            self._text_times[text] = now
+            self._notify(text, severity)
+
+    def count_rejected(self, reason: str) -> None:
+        self.stats["rejected_setpoints"] += 1
+        self.stats["rejected_setpoints." + reason.split(":", 1)[0]] += 1
+
+    # -- the cycle -------------------------------------------------------------------------
+
+    def cycle_due(self) -> bool:
+        """True once per UPDATE_PERIOD_S of simulated time; updates the battery then."""
+        t = self.time_s
         if t < self._next_update_s:
-            return
+            return False
         self._next_update_s = t + UPDATE_PERIOD_S
-        state = self.sim.state
-        self.battery.update(t - self._last_update_s, np.asarray(state.motor_speed_rad_s))
+        self.battery.update(t - self._last_update_s, np.asarray(self.sim.state.motor_speed_rad_s))
         self._last_update_s = t
-        if self.mode is FlightMode.OFFBOARD and t - self._sp_last_s > self.params.get(
-            "COM_OF_LOSS_T"
-        ):
-            action = OFFBOARD_LOSS_MODE[int(self.params.get("COM_OBL_RC_ACT"))]
-            self._stats["offboard_loss_failsafes"] += 1
-            self._notify(f"Failsafe: offboard lost, switching to {action.name}", 2)
-            self._enter(action)
-        if self.mode is FlightMode.TAKEOFF and self._climb is not None:
-            z_goal = self._climb[3]
-            if abs(state.position_ned_m[2] - z_goal) < self.params.get("NAV_MC_ALT_RAD"):
-                p0, yaw = self._climb[0], self._climb[1]
-                self.mode = FlightMode.HOLD
-                self._climb = None
-                self._hold = (np.array([p0[0], p0[1], z_goal]), yaw)
-                self._notify("Takeoff complete, holding", 6)
-            self._apply()
-        if self.armed:
-            self._auto_disarm(t, bool(state.landed))
-
-    def _auto_disarm(self, t: float, landed: bool) -> None:
-        if not landed:
-            self._has_flown = True
-            self._landed_since_s = None
-            return
-        if self._landed_since_s is None:
-            self._landed_since_s = t
-            if self._has_flown:
-                self._notify("Landing detected", 6)
-        if self._has_flown:
-            limit, since, why = self.params.get("COM_DISARM_LAND"), self._landed_since_s, "landed"
-        else:
-            limit, since, why = self.params.get("COM_DISARM_PRFLT"), self._armed_at_s, "no takeoff"
-        if limit > 0.0 and t - since >= limit:
-            self.disarm(True, f"automatically ({why})")
-
-    # -- offboard setpoints ----------------------------------------------------------------
-
-    def on_setpoint(self, msg) -> None:
-        """A SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED for us: validate, keep, apply."""
-        try:
-            if msg.get_type() == "SET_ATTITUDE_TARGET":
-                target = self._from_attitude(setpoints.parse_attitude(msg))
-            else:
-                target = self._from_position(setpoints.parse_position(msg))
-        except setpoints.SetpointError as exc:
-            self._stats["rejected_setpoints"] += 1
-            self._stats["rejected_setpoints." + str(exc).split(":", 1)[0]] += 1
-            return
-        self._stats["setpoints"] += 1
-        t = self.sim.time_s
-        if t - self._sp_last_s > STREAM_GAP_S:
-            self._sp_first_s = t
-        self._sp_last_s = t
-        self._offboard_target = target
-        if self.mode is FlightMode.OFFBOARD and self.armed:
-            self.sim.set_target(target)
-
-    def _from_attitude(self, sp: setpoints.AttitudeSetpoint):
-        rates = np.array(sp.body_rates_rad_s)
-        used = ~np.isnan(rates)
-        return self._attitude_target(
-            q_wxyz=None if sp.q_wxyz is None else np.array(sp.q_wxyz),
-            body_rates_rad_s=np.where(used, rates, 0.0) if used.any() else None,
-            thrust=sp.thrust,
-        )
-
-    def _from_position(self, sp: setpoints.PositionSetpoint):
-        pos, vel, acc = np.array(sp.position_m), np.array(sp.velocity_m_s), np.array(sp.accel_m_s2)
-        yaw = sp.yaw_rad
-        if sp.frame == setpoints.FRAME_BODY_NED:
-            # PX4: vectors in the heading-aligned body frame, position relative to the vehicle
-            for name, vec in (("x/y", pos), ("vx/vy", vel), ("afx/afy", acc)):
-                if np.isnan(vec[0]) != np.isnan(vec[1]):
-                    raise setpoints.SetpointError(
-                        f"SET_POSITION_TARGET_LOCAL_NED.type_mask: BODY_NED needs {name} "
-                        "both used or both ignored"
-                    )
-            state = self.sim.state
-            heading = float(state.euler_rad[2])
-            rot = setpoints.yaw_rotation(heading)
-            pos = _rotate_xy(rot, pos) + np.asarray(state.position_ned_m)
-            vel, acc = _rotate_xy(rot, vel), _rotate_xy(rot, acc)
-            if not math.isnan(yaw):
-                yaw = math.remainder(yaw + heading, math.tau)
-        return self._position_target(
-            position_ned_m=pos,
-            velocity_ned_m_s=vel,
-            accel_ned_m_s2=acc,
-            yaw_rad=yaw,
-            yaw_rate_rad_s=sp.yaw_rate_rad_s,
-        )
+        return True
 
 
-def _rotate_xy(rot: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """Rotate the horizontal part of ``vec`` by the yaw rotation ``rot``; z (maybe NaN) stays."""
-    out = vec.copy()
-    out[:2] = rot[:2, :2] @ vec[:2]
+def attitude_target(q_wxyz, body_rates_rad_s, thrust: float):
+    """The cascade's AttitudeTarget (imported lazily, see navigation.position_target)."""
+    from dmrac.plant_sitl.model.targets import AttitudeTarget
+
+    rates = None if body_rates_rad_s is None else np.asarray(body_rates_rad_s, dtype=float)
+    q = None if q_wxyz is None else np.asarray(q_wxyz, dtype=float)
+    return AttitudeTarget(q_wxyz=q, body_rates_rad_s=rates, thrust=float(thrust))
+
+
+def rotate_xy(yaw_rad: float, vec) -> np.ndarray:
+    """Rotate the horizontal part of ``vec`` by ``yaw_rad`` (heading frame -> NED); z stays."""
+    out = np.array(vec, dtype=float)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    out[0], out[1] = c * vec[0] - s * vec[1], s * vec[0] + c * vec[1]
     return out
+
+
+def body_to_ned(q_wxyz, vec) -> np.ndarray:
+    """Rotate the body-frame (FRD) vector ``vec`` into NED with the attitude ``q_wxyz``."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return r @ np.asarray(vec, dtype=float)

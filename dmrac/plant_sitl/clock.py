@@ -76,7 +76,7 @@ def run_lockstep(engine: Engine, ack_timeout_s: float, stop: threading.Event) ->
         engine.resend_frame()
     while not stop.is_set():
         frame = None
-        while frame is None:
+        while frame is None and not stop.is_set():  # no frame goes out during a link cut
             frame = engine.step()
         deadline = time.monotonic() + ack_timeout_s
         while not stop.is_set():

@@ -5,11 +5,14 @@ Run directory layout:
 - ``config.toml``: the resolved config (every value in force at the start).
 - ``run.json``: seed, clock, links and the truth record's column names.
 - ``truth.npy``: float64 rows, one per physics step, columns TRUTH_COLUMNS. Written in
-  chunks; the header's row count is rewritten after each chunk, so the file is a valid
-  ``.npy`` (of the rows so far) even if the process is killed.
+  chunks of at most CHUNK_ROWS rows or TRUTH_FLUSH_S of simulated time, whichever comes
+  first; the header's row count is rewritten after each chunk, so the file is a valid
+  ``.npy`` of the rows so far, to within TRUTH_FLUSH_S, even if the process is killed.
 - ``telemetry.tlog``: every MAVLink packet sent and received, in pymavlink's tlog format
   (8-byte big-endian wall-clock microseconds, then the raw packet), readable by
-  ``mavutil.mavlink_connection(path)``, mavlogdump.py and ground stations.
+  ``mavutil.mavlink_connection(path)``, mavlogdump.py and ground stations; flushed with
+  each truth chunk and at least every TLOG_FLUSH_S of wall time while packets come (a
+  killed process leaves it whole to within that, a last packet perhaps cut short).
 - ``stats.json``: the counters (rejected setpoints, bad packets, ack timeouts ...) at stop.
 
 Without a run directory the truth rows are kept in memory and nothing is written.
@@ -28,6 +31,10 @@ import numpy as np
 import tomli_w
 
 CHUNK_ROWS = 4096
+#: the truth record is on disk to within this much simulated time [s]
+TRUTH_FLUSH_S = 0.25
+#: the tlog is on disk to within this much wall time [s] (its stamps are wall time)
+TLOG_FLUSH_S = 0.25
 _NPY_HEADER_BYTES = 128  # fixed, so that the row count can be rewritten in place
 _TLOG_STAMP = struct.Struct(">Q")
 
@@ -62,7 +69,9 @@ class Recorder:
         self._truth_file = None
         self._truth_path: Path | None = None
         self._tlog = None
+        self._tlog_flushed_us = 0
         self._keep_truth = truth
+        self._flushed_t_s = -float("inf")  # simulated time of the last row flushed
         if run_dir is None:
             return
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -82,18 +91,24 @@ class Recorder:
             return
         self._buf[self._n] = row
         self._n += 1
-        if self._n == CHUNK_ROWS:
+        if self._n == CHUNK_ROWS or (
+            self._truth_file is not None and row[0] - self._flushed_t_s >= TRUTH_FLUSH_S
+        ):
             with self._lock:
                 self._flush_truth()
 
     def _flush_truth(self) -> None:
         rows = self._buf[: self._n]
+        if self._n:
+            self._flushed_t_s = float(rows[-1, 0])
         if self._truth_file is not None:
             self._truth_file.write(rows.tobytes())
             self._rows_flushed += self._n
             self._truth_file.seek(0)
             self._truth_file.write(_npy_header(self._rows_flushed, self._cols))
             self._truth_file.seek(0, 2)
+            if self._tlog is not None:  # the telemetry as far as the truth
+                self._tlog.flush()
         else:
             self._chunks.append(rows.copy())
             self._rows_flushed += self._n
@@ -101,7 +116,11 @@ class Recorder:
 
     def tlog(self, packet: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(_TLOG_STAMP.pack(int(time.time() * 1e6)) + packet)
+            stamp_us = int(time.time() * 1e6)
+            self._tlog.write(_TLOG_STAMP.pack(stamp_us) + packet)
+            if stamp_us - self._tlog_flushed_us >= TLOG_FLUSH_S * 1e6:
+                self._tlog.flush()
+                self._tlog_flushed_us = stamp_us
 
     def truth(self) -> np.ndarray:
         """Every truth row so far (a copy)."""

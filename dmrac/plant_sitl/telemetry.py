@@ -1,47 +1,42 @@
-"""Telemetry streams and the message-request services (PX4's MAVLink streams).
+"""Telemetry streams and the message-request services, per link as both autopilots do.
 
-Each stream has an interval in integer microseconds of simulated time; after every physics
-step the due ones are built from the vehicle's state through the seeded sensor models and
-sent to every peer, one datagram per step (as PX4 fills one UDP buffer per loop), each
-stamped with the simulated time of that step. The lockstep frame
+Each stream has an interval in integer microseconds of simulated time, per link; after
+every physics step the due ones are built from the vehicle's state through the seeded
+sensor models and sent to every peer, one datagram per step (as PX4 fills one UDP buffer
+per loop), each stamped with the simulated time of that step. The lockstep frame
 (ATTITUDE_QUATERNION) goes last among the messages due at one step, so that a client
 acking it has everything for that instant.
 
-Services: SET_MESSAGE_INTERVAL (-1 disables, 0 restores the configured rate) and
-GET_MESSAGE_INTERVAL for any message this module builds; REQUEST_MESSAGE for those and for
-AUTOPILOT_VERSION; REQUEST_AUTOPILOT_CAPABILITIES; TIMESYNC replies in simulated time.
-Ground truth (SIM_STATE) is only sent when its rate is set.
+Starting rates are the personality's: PX4's onboard link (the ``telemetry`` config
+section), ArduPilot's nothing but HEARTBEAT and a TIMESYNC request every 10 s.
+
+Services: SET_MESSAGE_INTERVAL (-1 disables, 0 restores the starting rate) and
+GET_MESSAGE_INTERVAL for any message this module builds that the autopilot has;
+REQUEST_MESSAGE for those and for AUTOPILOT_VERSION; REQUEST_AUTOPILOT_CAPABILITIES;
+TIMESYNC replies in simulated time. Local positions are in the estimator's local frame
+(true + the personality's offset). Ground truth (SIM_STATE) is only sent when its rate
+is set.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from dmrac.plant_sitl.autopilot import ACCEPTED, DENIED, Autopilot
+from dmrac.plant_sitl.autopilot import ACCEPTED, DENIED, FAILED, Personality
 from dmrac.plant_sitl.battery import CAPACITY_MAH, CELLS
-from dmrac.plant_sitl.endpoint import Endpoints, Peer
+from dmrac.plant_sitl.commands import Request
+from dmrac.plant_sitl.endpoint import Endpoints
 from dmrac.protocols import lockstep
 from dmrac.protocols.geo import Home
 from dmrac.protocols.mavlink import mavlink2
-from dmrac.protocols.px4 import base_mode, encode_custom_mode
+from dmrac.rotations import quaternion_to_euler
 
-UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
 FRAME = lockstep.FRAME_MESSAGE
-
-# PX4 v1.14.0 release: major.minor.patch.type (0xff = official release)
-FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 0xFF
-CAPABILITIES = (
-    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-)
 VEHICLE_UID = 0x444D524143_0001  # "DMRAC" + 1: stable, so clients recognise the vehicle
+PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 
-# SYS_STATUS: every simulated sensor and controller is present, enabled and healthy
+# SYS_STATUS: every simulated sensor and controller is present, enabled and healthy; the
+# pre-arm bit is healthy once the autopilot's arming checks pass
 _SENSORS = (
     mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -56,7 +51,7 @@ _SENSORS = (
     | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink2.MAV_SYS_STATUS_AHRS
     | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
-    | mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+    | PREARM
 )
 _NO_CELL = 65535  # BATTERY_STATUS.voltages entry for an absent cell
 _HIGHRES_ALL_FIELDS = 0x1FFF
@@ -87,14 +82,16 @@ def _interval_us(rate_hz: float) -> int:
 class Telemetry:
     def __init__(
         self,
-        rates_hz: dict[str, float],
         sim,
         sensors,
-        autopilot: Autopilot,
+        autopilot: Personality,
         out: Endpoints,
         origin: Home,
         lockstep_frames: bool,
+        profile,
     ):
+        """``profile``: the personality's starting rates and answers
+        (:class:`dmrac.plant_sitl.personalities.Profile`)."""
         self._sim = sim
         self._sensors = sensors
         self._ap = autopilot
@@ -102,11 +99,14 @@ class Telemetry:
         self._mav = out.mav
         self._origin = origin
         self._lockstep = lockstep_frames
+        self._profile = profile
         builders = {
             "HEARTBEAT": self._heartbeat,
+            "TIMESYNC": self._timesync_request,
             "SYS_STATUS": self._sys_status,
             "EXTENDED_SYS_STATE": self._extended_sys_state,
             "HOME_POSITION": self._home_position,
+            "GPS_GLOBAL_ORIGIN": self._gps_global_origin,
             "BATTERY_STATUS": self._battery_status,
             "GLOBAL_POSITION_INT": self._global_position_int,
             "GPS_RAW_INT": self._gps_raw_int,
@@ -119,12 +119,18 @@ class Telemetry:
         }
         self.streams = [
             _Stream(
-                name, getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"), rates_hz[name], build, out.links
+                name,
+                getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"),
+                profile.starting_rates_hz.get(name, 0.0),
+                build,
+                out.links,
             )
             for name, build in builders.items()
+            if name not in profile.not_available
         ]
         self._by_id = {s.msg_id: s for s in self.streams}
-        self._frame = self.streams[-1]
+        self._by_name = {s.name: s for s in self.streams}
+        self._frame = self._by_name[FRAME]
         self._next_us = 0
         self._cache_us = -1
         self._cache: dict[str, object] = {}
@@ -147,8 +153,14 @@ class Telemetry:
                     due = s.next_us[link]
                     if t_us >= due:
                         if data is None:  # packed once, whatever the number of links
-                            data = self._out.pack(s.build(t_us))
-                        self._out.queue(data, link)
+                            msg = s.build(t_us)
+                            if msg is None:  # nothing to say yet (no home, no origin)
+                                s.next_us[link] = due + interval
+                                next_us = min(next_us, due + interval)
+                                continue
+                            data = self._out.pack(msg)
+                        tag = t_us // 1000 if s is self._frame else None  # lockstep's ack
+                        self._out.queue(data, link, tag)
                         due += interval
                         if due <= t_us:  # a rate change or a late step: re-phase from now
                             due = t_us + interval
@@ -161,12 +173,31 @@ class Telemetry:
         return frame
 
     def resend_frame(self) -> None:
-        """Heartbeat and frame again, unchanged (lockstep, before a client's first ack)."""
+        """Heartbeat and frame again, unchanged (lockstep, before a client's first ack); the
+        frame only on links that stream it (ArduPilot: once a client asked for it)."""
         t_us = self._now_us()
         self._out.hold()
         self._out.send(self._heartbeat(t_us))
-        self._out.send(self._attitude_quaternion(t_us))
-        self._out.flush()
+        frame = None
+        for link, interval in self._frame.interval_us.items():
+            if interval > 0:
+                frame = frame or self._out.pack(self._attitude_quaternion(t_us))
+                self._out.queue(frame, link)
+        self._out.flush(metered=False)
+
+    # -- what personalities ask for (autopilot.Services) -----------------------------------
+
+    def announce(self, name: str) -> None:
+        msg = self._by_name[name].build(self._now_us())
+        if msg is not None:
+            self._out.send(msg)
+
+    def set_rate_hz(self, link_index: int, names: tuple[str, ...], rate_hz: float) -> None:
+        link = self._out.links[link_index]
+        for name in names:
+            stream = self._by_name.get(name)
+            if stream is not None:
+                self._set_interval(stream, link, _interval_us(rate_hz))
 
     def _now_us(self) -> int:
         return round(self._sim.time_s * 1e6)
@@ -195,20 +226,20 @@ class Telemetry:
 
     def _euler(self, t_us: int) -> tuple[float, float, float]:
         """Roll, pitch, yaw of the measured attitude (ATTITUDE agrees with the quaternion)."""
-        return self._at(t_us, "euler", lambda: _euler(self._att(t_us)[0]))
+        return self._at(t_us, "euler", lambda: quaternion_to_euler(self._att(t_us)[0]))
 
     # -- message builders ------------------------------------------------------------------
 
     def _heartbeat(self, t_us: int):
-        armed = self._ap.armed
+        base, custom, state = self._ap.heartbeat_fields()
         return self._mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_QUADROTOR,
-            mavlink2.MAV_AUTOPILOT_PX4,
-            base_mode(armed),
-            encode_custom_mode(self._ap.mode),
-            mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY,
-            3,
+            mavlink2.MAV_TYPE_QUADROTOR, self._ap.mav_autopilot, base, custom, state, 3
         )
+
+    def _timesync_request(self, t_us: int):
+        """A TIMESYNC request (tc1 = 0, ts1 = our clock): PX4 sends them at 10 Hz on its
+        onboard link, ArduPilot every 10 s."""
+        return self._mav.timesync_encode(0, t_us * 1000 + 1)  # never a lockstep tick's value
 
     def _attitude_quaternion(self, t_us: int):
         q, w = self._att(t_us)
@@ -221,8 +252,15 @@ class Telemetry:
         roll, pitch, yaw = self._euler(t_us)
         return self._mav.attitude_encode(t_us // 1000, roll, pitch, yaw, w[0], w[1], w[2])
 
-    def _local_position_ned(self, t_us: int):
+    def _local(self, t_us: int):
+        """Position in the estimator's local frame (true + offset) and velocity."""
         p, v = self._pos(t_us)
+        return p + self._ap.local_offset_ned, v
+
+    def _local_position_ned(self, t_us: int):
+        if self._ap.local_needs_origin and not self._ap.origin_valid:
+            return None
+        p, v = self._local(t_us)
         return self._mav.local_position_ned_encode(t_us // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _global_position_int(self, t_us: int):
@@ -269,13 +307,14 @@ class Telemetry:
 
     def _altitude(self, t_us: int):
         p, _ = self._pos(t_us)
-        local = -float(p[2])
+        amsl = self._origin.alt_m - float(p[2])
+        local = -float(p[2] + self._ap.local_offset_ned[2])
         return self._mav.altitude_encode(
             t_us,
+            amsl,
+            amsl,
             local,
-            self._origin.alt_m + local,
-            local,
-            local + float(self._ap.home_ned[2]),
+            float(self._ap.home_ned[2] - p[2]),
             math.nan,  # no terrain database
             math.nan,  # no distance sensor
         )
@@ -297,10 +336,11 @@ class Telemetry:
 
     def _sys_status(self, t_us: int):
         bat = self._ap.battery
+        health = _SENSORS if self._ap.prearm_ok() else _SENSORS & ~PREARM
         return self._mav.sys_status_encode(
             _SENSORS,
             _SENSORS,
-            _SENSORS,
+            health,
             250,  # load, 0.1 %
             round(bat.voltage_v * 1000.0),
             round(bat.current_a * 100.0),
@@ -322,8 +362,10 @@ class Telemetry:
         )
 
     def _home_position(self, t_us: int):
+        if not self._ap.home_valid:
+            return None
         lat, lon, alt = self._ap.home_global()
-        x, y, z = (float(v) for v in self._ap.home_ned)
+        x, y, z = (float(v) for v in self._ap.home_local())
         return self._mav.home_position_encode(
             round(lat * 1e7),
             round(lon * 1e7),
@@ -336,6 +378,16 @@ class Telemetry:
             0.0,
             0.0,
             t_us,
+        )
+
+    def _gps_global_origin(self, t_us: int):
+        """The EKF origin: the local frame's (0, 0, 0), which sits the offset below the
+        configured origin (so that AMSL = origin altitude - local z, as in the EKF)."""
+        if not self._ap.origin_valid:
+            return None
+        lat, lon, alt = self._origin.to_global(*(-self._ap.local_offset_ned))
+        return self._mav.gps_global_origin_encode(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0), t_us
         )
 
     def _battery_status(self, t_us: int):
@@ -374,8 +426,8 @@ class Telemetry:
 
     def _autopilot_version(self):
         return self._mav.autopilot_version_encode(
-            CAPABILITIES,
-            FLIGHT_SW_VERSION,
+            self._profile.capabilities,
+            self._profile.flight_sw_version,
             0,
             0,
             0,
@@ -390,55 +442,67 @@ class Telemetry:
 
     # -- services (command handlers return a MAV_RESULT) -----------------------------------
 
-    def cmd_request_message(self, p: tuple[float, ...], peer: Peer) -> int:
+    def cmd_request_message(self, p: tuple[float, ...], request: Request) -> int:
         msg_id = int(p[0])
         if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._out.send(self._autopilot_version(), peer)
+            self._out.send(self._autopilot_version(), request.peer)
             return ACCEPTED
         stream = self._by_id.get(msg_id)
         if stream is None:
-            return UNSUPPORTED
-        self._out.send(stream.build(self._now_us()), peer)
+            return self._profile.unknown_request
+        msg = stream.build(self._now_us())
+        if msg is None:
+            return FAILED
+        self._out.send(msg, request.peer)
         return ACCEPTED
 
-    def cmd_autopilot_capabilities(self, p: tuple[float, ...], peer: Peer) -> int:
-        self._out.send(self._autopilot_version(), peer)
+    def cmd_autopilot_capabilities(self, p: tuple[float, ...], request: Request) -> int:
+        self._out.send(self._autopilot_version(), request.peer)
         return ACCEPTED
 
-    def cmd_set_message_interval(self, p: tuple[float, ...], peer: Peer) -> int:
-        stream = self._by_id.get(int(p[0]))
-        if stream is None or not math.isfinite(p[1]):
-            return UNSUPPORTED if stream is None else DENIED
+    def cmd_set_message_interval(self, p: tuple[float, ...], request: Request) -> int:
+        msg_id = int(p[0])
+        if not math.isfinite(p[1]):
+            return DENIED
+        refused = self._profile.check_interval(msg_id, p)
+        if refused is not None:
+            return refused
+        stream = self._by_id.get(msg_id)
+        if stream is None:
+            return self._profile.unknown_interval(msg_id)
         interval = int(p[1])
-        link = peer.link
+        link = request.peer.link
         if interval < 0:
             if stream is self._frame and self._lockstep:
                 return DENIED  # the lockstep clock runs on this stream
-            stream.interval_us[link] = 0
+            self._set_interval(stream, link, 0)
+        elif interval == 0:
+            self._set_interval(stream, link, self._profile.default_interval_us(stream, link))
         else:
-            stream.interval_us[link] = stream.default_us if interval == 0 else interval
-        if stream.interval_us[link]:
-            stream.next_us[link] = self._now_us() + stream.interval_us[link]
-            self._next_us = min(self._next_us, stream.next_us[link])
+            self._set_interval(stream, link, interval)
         return ACCEPTED
 
-    def cmd_get_message_interval(self, p: tuple[float, ...], peer: Peer) -> int:
+    def _set_interval(self, stream: _Stream, link, interval_us: int) -> None:
+        stream.interval_us[link] = interval_us
+        if interval_us:
+            stream.next_us[link] = self._now_us() + interval_us
+            self._next_us = min(self._next_us, stream.next_us[link])
+
+    def cmd_get_message_interval(self, p: tuple[float, ...], request: Request) -> int:
         stream = self._by_id.get(int(p[0]))
         if stream is None:
-            return UNSUPPORTED
-        interval = stream.interval_us[peer.link] if stream.interval_us[peer.link] > 0 else -1
-        self._out.send(self._mav.message_interval_encode(stream.msg_id, interval), peer)
+            if self._profile.unknown_request == FAILED:
+                return FAILED  # ArduPilot
+            # PX4: MESSAGE_INTERVAL with interval -1 (not sent), acknowledged
+            reply = self._mav.message_interval_encode(int(p[0]), -1)
+            self._out.send(reply, request.peer)
+            return ACCEPTED
+        link = request.peer.link
+        interval = stream.interval_us[link] if stream.interval_us[link] > 0 else -1
+        self._out.send(self._mav.message_interval_encode(stream.msg_id, interval), request.peer)
         return ACCEPTED
 
-    def on_timesync(self, msg, peer: Peer) -> None:
-        if msg.tc1 == 0:  # a request: answer with our (simulated) clock in ns
-            self._out.send(self._mav.timesync_encode(self._now_us() * 1000, msg.ts1), peer)
-
-
-def _euler(q: np.ndarray) -> tuple[float, float, float]:
-    """Roll, pitch, yaw [rad] (ZYX) of a body-to-NED quaternion [w, x, y, z]."""
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    def on_timesync(self, msg, peer) -> None:
+        if msg.tc1 == 0:  # a request: answer with our (simulated) clock in ns, never 0
+            tc1 = max(self._now_us() * 1000, 1)  # at t = 0 a 0 would read as a request
+            self._out.send(self._mav.timesync_encode(tc1, msg.ts1), peer)

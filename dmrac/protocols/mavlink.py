@@ -36,3 +36,13 @@ def codec(sysid: int, compid: int) -> mavlink2.MAVLink:
     mav = mavlink2.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
     mav.robust_parsing = True  # bad bytes become MAVLink_bad_data, never an exception
     return mav
+
+
+def end_datagram(parser: mavlink2.MAVLink) -> bool:
+    """Forget a frame the datagram just parsed cut short (a datagram is a whole number of
+    MAVLink frames, so its tail cannot start the next one); True if there was one."""
+    truncated = parser.buf_len() > 0
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    return truncated

@@ -2,7 +2,8 @@
 
 PX4 puts its mode in HEARTBEAT.custom_mode as ``main << 16 | sub << 24`` (px4_custom_mode.h)
 and flags it with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED in base_mode. MAV_CMD_DO_SET_MODE
-carries the same numbers: param1 base_mode, param2 main mode, param3 sub mode.
+carries the same numbers: param1 base_mode, param2 main mode, param3 sub mode; PX4's
+commander takes AUTO with sub mode 0 as MISSION.
 """
 
 from __future__ import annotations
@@ -48,6 +49,11 @@ class FlightMode(Enum):
     LAND = (MainMode.AUTO, AutoSubMode.LAND)
 
     @property
+    def ui_name(self) -> str:
+        """The name PX4's STATUSTEXT uses (mode_util::nav_state_names)."""
+        return _UI_NAMES[self]
+
+    @property
     def main(self) -> int:
         return int(self.value[0])
 
@@ -57,6 +63,20 @@ class FlightMode(Enum):
 
 
 _BY_NUMBERS = {(m.main, m.sub): m for m in FlightMode}
+_UI_NAMES = {
+    FlightMode.MANUAL: "Manual",
+    FlightMode.ALTCTL: "Altitude",
+    FlightMode.POSCTL: "Position",
+    FlightMode.STABILIZED: "Stabilized",
+    FlightMode.ACRO: "Acro",
+    FlightMode.OFFBOARD: "Offboard",
+    FlightMode.READY: "Ready",
+    FlightMode.TAKEOFF: "Takeoff",
+    FlightMode.HOLD: "Hold",
+    FlightMode.MISSION: "Mission",
+    FlightMode.RTL: "Return",
+    FlightMode.LAND: "Land",
+}
 
 
 def encode_custom_mode(mode: FlightMode) -> int:
@@ -73,9 +93,9 @@ def decode_custom_mode(custom_mode: int) -> FlightMode | None:
 
 
 def mode_from_numbers(main: int, sub: int) -> FlightMode | None:
-    """The mode DO_SET_MODE's param2/param3 name (AUTO with no sub mode is HOLD in PX4)."""
+    """The mode DO_SET_MODE's param2/param3 name (AUTO with no sub mode is MISSION in PX4)."""
     if main == MainMode.AUTO and sub == 0:
-        return FlightMode.HOLD
+        return FlightMode.MISSION
     return _BY_NUMBERS.get((main, sub if main == MainMode.AUTO else 0))
 
 

@@ -3,9 +3,12 @@
 SET_ATTITUDE_TARGET (attitude quaternion and/or body rates + normalized thrust 0..1) and
 SET_POSITION_TARGET_LOCAL_NED (position / velocity / acceleration / yaw / yaw rate, each
 used or ignored by ``type_mask``). Ignored components are NaN in the parsed setpoints, so
-a consumer can tell "not commanded" from a value. Parsing rejects what PX4 must not act
-on (non-finite used fields, a zero-norm quaternion where attitude is used, thrust outside
-0..1, an unsupported frame) with a :class:`SetpointError` naming the field and the value.
+a consumer can tell "not commanded" from a value. Parsing rejects what an autopilot must
+not act on (non-finite used fields, a zero-norm quaternion where attitude is used, thrust
+outside 0..1, a frame the caller does not support, FORCE with an acceleration in use, as
+PX4 and ArduPilot both refuse it) with a :class:`SetpointError` naming the field and the
+value. How the used fields combine (per axis or per vector, body frames) is the
+autopilot's business, not the parser's.
 """
 
 from __future__ import annotations
@@ -35,7 +38,10 @@ POS_IGNORE_YAW_RATE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 POS_IGNORE_ALL = sum(POS_IGNORE) + sum(VEL_IGNORE) + sum(ACC_IGNORE)
 
 FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
+FRAME_LOCAL_OFFSET_NED = mavlink2.MAV_FRAME_LOCAL_OFFSET_NED
 FRAME_BODY_NED = mavlink2.MAV_FRAME_BODY_NED
+FRAME_BODY_OFFSET_NED = mavlink2.MAV_FRAME_BODY_OFFSET_NED
+#: the frames PX4's receiver takes (ArduCopter also takes the two OFFSET frames)
 SUPPORTED_FRAMES = (FRAME_LOCAL_NED, FRAME_BODY_NED)
 
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -47,23 +53,26 @@ class SetpointError(ValueError):
 
 @dataclass(frozen=True)
 class AttitudeSetpoint:
-    """Body-to-NED attitude and/or FRD body rates with normalized collective thrust.
+    """Body-to-NED attitude and/or FRD body rates with normalized collective thrust
+    (NaN: THROTTLE_IGNORE set).
 
-    ``q_wxyz`` is None when the attitude is ignored; a NaN body-rate component is ignored.
+    ``q_wxyz`` is None when the attitude is ignored (else normalized; ``q_norm`` is the
+    norm it arrived with); a NaN body-rate component is ignored.
     """
 
     time_boot_ms: int
     thrust: float
     q_wxyz: tuple[float, float, float, float] | None = None
     body_rates_rad_s: tuple[float, float, float] = _NAN3
+    q_norm: float = 1.0
 
 
 @dataclass(frozen=True)
 class PositionSetpoint:
     """Local NED position/velocity/acceleration target; NaN components are not commanded.
 
-    ``frame`` is LOCAL_NED or BODY_NED (vectors in the yaw-aligned body frame, position as
-    an offset from the vehicle), as PX4 interprets them.
+    ``frame`` is the MAV_FRAME it arrived in; ``type_mask`` the raw mask (autopilots
+    differ in how they combine the bits of one vector).
     """
 
     time_boot_ms: int
@@ -73,6 +82,7 @@ class PositionSetpoint:
     accel_m_s2: tuple[float, float, float] = _NAN3
     yaw_rad: float = math.nan
     yaw_rate_rad_s: float = math.nan
+    type_mask: int = 0
 
 
 def _vec(values) -> tuple[float, float, float]:
@@ -124,6 +134,7 @@ def parse_attitude(msg) -> AttitudeSetpoint:
     mask = int(msg.type_mask)
     name = "SET_ATTITUDE_TARGET"
     q = None
+    norm = 1.0
     if not mask & ATT_IGNORE_ATTITUDE:
         q = tuple(float(v) for v in msg.q)
         if not all(math.isfinite(v) for v in q):
@@ -143,10 +154,10 @@ def parse_attitude(msg) -> AttitudeSetpoint:
         raise SetpointError(f"{name}.type_mask: {mask} ignores both attitude and body rates")
     thrust = float(msg.thrust)
     if mask & ATT_IGNORE_THRUST:
-        raise SetpointError(f"{name}.type_mask: {mask} ignores thrust, which a multicopter needs")
-    if not math.isfinite(thrust) or not 0.0 <= thrust <= 1.0:
+        thrust = math.nan  # not commanded: what that means is the autopilot's business
+    elif not math.isfinite(thrust) or not 0.0 <= thrust <= 1.0:
         raise SetpointError(f"{name}.thrust: expected 0..1, got {thrust}")
-    return AttitudeSetpoint(int(msg.time_boot_ms), thrust, q, _vec(rates))  # type: ignore[arg-type]
+    return AttitudeSetpoint(int(msg.time_boot_ms), thrust, q, _vec(rates), norm)  # type: ignore[arg-type]
 
 
 def encode_position(
@@ -179,18 +190,20 @@ def encode_position(
     )
 
 
-def parse_position(msg) -> PositionSetpoint:
-    """SET_POSITION_TARGET_LOCAL_NED -> PositionSetpoint, or SetpointError."""
+def parse_position(msg, frames: tuple[int, ...] = SUPPORTED_FRAMES) -> PositionSetpoint:
+    """SET_POSITION_TARGET_LOCAL_NED -> PositionSetpoint, or SetpointError.
+
+    ``frames``: the coordinate frames the caller supports. The FORCE bit only matters
+    with an acceleration in use (PX4 and ArduPilot both ignore it otherwise, so a mask
+    of 4088, position only with FORCE set, is a plain position setpoint)."""
     name = "SET_POSITION_TARGET_LOCAL_NED"
     mask = int(msg.type_mask)
     frame = int(msg.coordinate_frame)
-    if frame not in SUPPORTED_FRAMES:
+    if frame not in frames:
         raise SetpointError(
             f"{name}.coordinate_frame: unsupported frame {frame} "
-            "(LOCAL_NED=1 and BODY_NED=8 are supported)"
+            f"(supported: {', '.join(str(f) for f in frames)})"
         )
-    if mask & POS_FORCE_SET:
-        raise SetpointError(f"{name}.type_mask: {mask} sets FORCE, which is not supported")
 
     def group(bits, fields):
         return _masked(msg, name, mask, bits, fields)
@@ -200,9 +213,11 @@ def parse_position(msg) -> PositionSetpoint:
     acc = group(ACC_IGNORE, ("afx", "afy", "afz"))
     (yaw,) = group((POS_IGNORE_YAW,), ("yaw",))
     (yaw_rate,) = group((POS_IGNORE_YAW_RATE,), ("yaw_rate",))
+    if mask & POS_FORCE_SET and not all(math.isnan(v) for v in acc):
+        raise SetpointError(f"{name}.type_mask: {mask} sets FORCE with an acceleration in use")
     if all(math.isnan(v) for v in pos + vel + acc):
         raise SetpointError(f"{name}.type_mask: {mask} ignores position, velocity and acceleration")
-    return PositionSetpoint(int(msg.time_boot_ms), frame, pos, vel, acc, yaw, yaw_rate)
+    return PositionSetpoint(int(msg.time_boot_ms), frame, pos, vel, acc, yaw, yaw_rate, mask)
 
 
 def yaw_rotation(yaw_rad: float) -> np.ndarray:

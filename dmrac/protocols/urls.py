@@ -18,6 +18,13 @@ from typing import Literal
 from dmrac.errors import UserError
 
 Scheme = Literal["udpin", "udpout", "tcpin", "tcpout", "serial"]
+#: every form, for a command line's help
+URL_FORMS = (
+    "udpin://0.0.0.0:14540 (listen; the default), udpout://127.0.0.1:14540 (send), "
+    "tcpin://0.0.0.0:5760 (accept a client), tcpout://127.0.0.1:5760 (connect), "
+    "serial:///dev/ttyACM0:921600 (device and baud rate: the streams are fitted to its byte "
+    "budget)"
+)
 _NET = re.compile(r"^(?P<host>[^:/]*):(?P<port>\d+)$")
 _SERIAL = re.compile(r"^(?P<device>/[^:]+)(?::(?P<baud>\d+))?$")
 DEFAULT_BAUD = 57600

@@ -1,29 +1,23 @@
-"""Shared fixtures of the adaptive tests; measured results are printed in pytest's summary."""
+"""Shared fixtures of the adaptive tests; measured results go into pytest's summary."""
 
 from __future__ import annotations
 
-import os
+import pytest
 
-# One BLAS thread, set before numpy loads: on a shared 2-core machine OpenBLAS's thread pool
-# makes small eigh/matmul calls 10-100x slower at random (the companion does the same).
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-import pytest  # noqa: E402
-import torch  # noqa: E402
+from tests.support import summary_line
 
 #: name -> value; the wing-rock tests record what they measured here
 RESULTS: dict[str, float] = {}
+SECTION = "adaptive: measured results"
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _one_torch_thread() -> None:
-    torch.set_num_threads(1)
-
-
-def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001 - pytest hook
-    if not RESULTS:
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """What a test measured rides on its report to the summary."""
+    outcome = yield
+    if call.when != "call":
         return
-    terminalreporter.section("adaptive: measured results")
+    report = outcome.get_result()
     for key, value in RESULTS.items():
-        terminalreporter.write_line(f"{key:60s} {value:.4g}")
+        summary_line(report, SECTION, key, f"{key:60s} {value:.4g}")
+    RESULTS.clear()

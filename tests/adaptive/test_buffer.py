@@ -94,3 +94,19 @@ def test_kernel_test_rejects_a_duplicate_of_a_stored_point(seed: int, count: int
     before = buffer.count
     assert buffer.offer(buffer.X[i], buffer.Y[i], buffer.Phi[i].copy()) == "not_novel"
     assert buffer.count == before
+
+
+def test_fifo_and_random_replacement_rules() -> None:
+    rng = np.random.default_rng(3)
+    fifo = FeatureBuffer(2, 1, 4, 3, zeta_tol=0.0, replacement="fifo")
+    for i in range(5):  # 3 fill it, then 2 replace the two oldest, in order
+        fifo.offer(np.full(2, float(i)), np.zeros(1), rng.normal(size=4))
+    assert fifo.X[:, 0].tolist() == [3.0, 4.0, 2.0]
+    assert fifo.replacements == 2
+    a, b = (FeatureBuffer(2, 1, 4, 3, zeta_tol=0.0, replacement="random", seed=7) for _ in "ab")
+    for i in range(20):
+        phi = rng.normal(size=4)
+        for buffer in (a, b):  # seeded: the same draws
+            assert buffer.offer(np.full(2, float(i)), np.zeros(1), phi) in ("added", "replaced")
+    np.testing.assert_array_equal(a.X, b.X)
+    assert a.replacements == 17 and a.dropped == 0  # random replacement never drops

@@ -119,7 +119,7 @@ def test_checkpoint_round_trip_gives_the_same_nu_ad(tmp_path) -> None:
     trained = make_controller("dmrac", PLANT.A, PLANT.B, cfg)
     fly(trained, PLANT, step_commands(20.0, DT), DT)
     trained.close()
-    assert trained.rounds_published >= 1
+    assert trained.rounds.published >= 1
     path = save_checkpoint(tmp_path / "ckpt" / "dmrac.pt", trained)
     assert [p.name for p in path.parent.iterdir()] == ["dmrac.pt"]  # no temp file left
     restored = make_controller("dmrac", PLANT.A, PLANT.B, cfg.replace(frozen=True))
@@ -175,7 +175,7 @@ def _scheduled_run(name: str, cfg: AdaptiveConfig) -> tuple[float, object]:
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("name", ["mrac", "gpmrac", "dmrac"])
+@pytest.mark.parametrize("name", ["mrac", "gpmrac", pytest.param("dmrac", marks=pytest.mark.slow)])
 def test_adaptive_input_z_other_than_the_state(name: str) -> None:
     """``step(..., z=...)`` feeds the adaptive element z, not x: each adaptive controller
     learns a Delta(z) that no function of the error state could represent."""
@@ -192,7 +192,7 @@ def test_adaptive_input_z_other_than_the_state(name: str) -> None:
         assert controller.n_z == 1 and controller.n == 2
         assert adaptive < 0.5 * baseline, (name, adaptive, baseline)
         if name == "dmrac":
-            assert controller.net.n == 1 and controller.rounds_published > 0
+            assert controller.net.n == 1 and controller.rounds.published > 0
             z = np.linspace(-1.8, 1.8, 50)[:, None]
             fit = controller.snapshot.predict(z)[:, 0]
             true = 1.0 + 0.8 * np.sin(2.0 * z[:, 0])

@@ -2,36 +2,30 @@
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import pytest
 
-from dmrac.companion.config import CompanionConfig
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from dmrac.companion.config import LOCKSTEP_PLANT, CompanionConfig
+from dmrac.configtools import merge
+from tests.support import free_udp_port, make_plant
 
 
 @pytest.fixture
 def plant_link(tmp_path: Path):
     """Start a plant (``calm`` scenario unless overridden) listening on a free UDP port;
     returns (plant, companion config pointed at it). Stopped after the test."""
-    from dmrac.plant_sitl import Plant, load_scenario
-
     started = []
 
-    def start(scenario="calm", clock="lockstep", overrides=None, **values):
+    def start(scenario="calm", clock="lockstep", overrides=None, autopilot=None, **values):
         port = free_udp_port()
-        plant = Plant(
-            load_scenario(scenario, overrides=overrides or {}),
-            links=[f"udpin://127.0.0.1:{port}"],
+        plant = make_plant(
+            scenario,
+            overrides=overrides or {},
             clock=clock,
-            seed=0,
+            links=[f"udpin://127.0.0.1:{port}"],
             run_dir=tmp_path / "plant",
+            autopilot=autopilot,
         )
         plant.start()
         started.append(plant)
@@ -41,14 +35,10 @@ def plant_link(tmp_path: Path):
             record__plots=False,
             **values,
         )
+        if clock == "lockstep":  # seeded flights repeat: training rounds land on time
+            cfg = CompanionConfig.from_dict(merge(cfg.to_dict(), LOCKSTEP_PLANT))
         return plant, cfg
 
     yield start
     for plant in started:
         plant.stop()
-
-
-def truth_of(plant):
-    from dmrac.plant_sitl.model import TRUTH_COLUMNS
-
-    return lambda: (list(TRUTH_COLUMNS), plant.truth())

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from dmrac.companion import rotations as rot
+from dmrac import rotations as rot
 from dmrac.companion.telemetry import AttitudeSample, ImuSample, PositionSample
 from dmrac.companion.trajectories import Figure8
-
-G = 9.80665
+from dmrac.constants import GRAVITY_M_S2
 
 
 def truth(t: float):
@@ -25,7 +24,7 @@ def truth(t: float):
     eta_dot = amp * w * np.cos(w * t + ph)
     omega = np.linalg.solve(rot.euler_rate_matrix(eta[0], eta[1]), eta_dot)
     R = rot.euler_to_rotation(*eta)
-    f_body = R.T @ (ref.accel_m_s2 - G * np.array([0.0, 0.0, 1.0]))
+    f_body = R.T @ (ref.accel_m_s2 - GRAVITY_M_S2 * np.array([0.0, 0.0, 1.0]))
     return ref.position_m, ref.velocity_m_s, eta, omega, f_body
 
 

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.companion.conftest import free_udp_port
+from tests.support import free_udp_port
 
 
 def dmrac(*args, timeout=60):

@@ -16,7 +16,7 @@ from dmrac.companion.inner_loop import FlightController
 from dmrac.companion.runner import fly
 from dmrac.protocols import px4
 from dmrac.protocols.mavlink import GCS_COMPID, GCS_SYSID, mavlink2
-from tests.companion.conftest import truth_of
+from tests.support import companion_messages, truth_of
 
 PERIOD_S = 10.0
 
@@ -34,8 +34,9 @@ def test_baseline_tracks_in_still_air_after_the_first_lap(plant_link, trajectory
     s = record.summary
     print(
         f"{trajectory}: RMS {s['rms_position_error_m']:.3f} m, "
-        f"max {s['max_position_error_m']:.3f} m, attitude RMS "
-        f"{s['rms_attitude_error_rad']:.4f} rad, compute p99 {s['compute_ms_p99']:.2f} ms"
+        f"max {s['max_position_error_m']:.3f} m, attitude angle to target RMS "
+        f"{s['rms_attitude_angle_to_target_rad']:.4f} rad, "
+        f"compute p99 {s['compute_ms_p99']:.2f} ms"
     )
     assert s["outcome"] == "completed"
     assert s["error_source"] == "truth"
@@ -66,7 +67,8 @@ def test_position_configuration_trains_on_the_flight_state(plant_link):
         adaptive__trainer={"epochs": 5, "round_period_s": 1.0},
     )
     controller = FlightController(cfg, cfg.vehicle.hover_thrust)
-    core = controller.loop.core.core
+    core = controller.dmrac
+    assert core is not None
     record = fly(cfg, scenario="paper", truth=truth_of(plant), controller=controller)
     assert record.summary["outcome"] == "completed"
     assert core.net.n == 4
@@ -78,8 +80,8 @@ def test_position_configuration_trains_on_the_flight_state(plant_link):
     z = np.column_stack([col[f"ctl_z{i}"] for i in range(4)])[fly_phase]
     est = np.column_stack([-col["est_p2"], *(col[f"est_v{i}"] for i in range(3))])[fly_phase]
     assert np.array_equal(z, est)
-    assert core.rounds_published > 0
-    buffered = core.trainer.buffer.X[: core.trainer.buffer.count]
+    assert core.rounds.published > 0
+    buffered = core.trainer.buffer.states
     assert len(buffered) >= 8
     # every buffered point is a flight state the controller stepped at (labels sit at the
     # midpoint of two steps' z), and they span the climb to 2.5 m and more, far outside
@@ -89,16 +91,6 @@ def test_position_configuration_trains_on_the_flight_state(plant_link):
     assert np.all(buffered >= stepped.min(axis=0) - 1e-9)
     assert np.all(buffered <= stepped.max(axis=0) + 1e-9)
     assert buffered[:, 0].max() > 2.5
-
-
-def _outgoing(tlog_path, kind):
-    """(time_boot_ms or None, msg) of the companion's own messages of ``kind`` in its tlog."""
-    log = mavutil.mavlink_connection(str(tlog_path), dialect="common")
-    out = []
-    while (msg := log.recv_match(type=kind)) is not None:
-        if msg.get_srcComponent() == mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER:
-            out.append(msg)
-    return out
 
 
 def test_ground_station_takes_the_mode_away_and_the_companion_lets_go(plant_link):
@@ -145,12 +137,11 @@ def test_ground_station_takes_the_mode_away_and_the_companion_lets_go(plant_link
     assert plant.mode == px4.FlightMode.HOLD
     # no setpoint after the event, and OFFBOARD requested only before it was first reached
     tlog = record.run_dir / "companion.tlog"
-    setpoints = _outgoing(tlog, "SET_ATTITUDE_TARGET")
+    setpoints = companion_messages(tlog, "SET_ATTITUDE_TARGET")
     assert setpoints and max(m.time_boot_ms for m in setpoints) <= t_taken * 1000
     t_offboard = next(t for t, e in events if e.endswith("-> CLIMB"))
-    mode_requests = [
-        m for m in _outgoing(tlog, "COMMAND_LONG") if m.command == mavlink2.MAV_CMD_DO_SET_MODE
-    ]
+    commands = companion_messages(tlog, "COMMAND_LONG")
+    mode_requests = [m for m in commands if m.command == mavlink2.MAV_CMD_DO_SET_MODE]
     assert mode_requests and len(mode_requests) <= int(t_offboard - 1.0) + 1
     # the plant holds where it was taken over
     truth = plant.truth()
@@ -167,7 +158,7 @@ def _failsafe_time(tlog_path) -> float:
     while (msg := log.recv_match(type=["ATTITUDE_QUATERNION", "STATUSTEXT"])) is not None:
         if msg.get_type() == "ATTITUDE_QUATERNION":
             frame_ms = msg.time_boot_ms
-        elif "Failsafe: offboard lost" in msg.text:
+        elif "Failsafe activated" in msg.text:
             return frame_ms / 1000
     raise AssertionError("no failsafe STATUSTEXT in the companion's tlog")
 
@@ -186,20 +177,85 @@ class _DiesMidFlight(FlightController):
 
 
 def test_watchdog_stops_the_stream_and_the_plant_failsafe_fires(plant_link):
+    # a GCS-type heartbeat: PX4 sends its STATUSTEXT (here the failsafe's) only to such links
     plant, cfg = plant_link(
-        trajectory__name="hover", trajectory__duration_s=20.0, session__after_takeover_s=3.0
+        trajectory__name="hover",
+        trajectory__duration_s=20.0,
+        session__after_takeover_s=3.0,
+        link__gcs_heartbeat=True,
     )
     loss_t = plant.config.px4.com_of_loss_t
     record = fly(cfg, controller=_DiesMidFlight(cfg, after_s=10.0))
     assert record.summary["outcome"] == "fault"
     events = record.result.events
     t_fault = next(t for t, e in events if e.startswith("control step failed"))
-    setpoints = _outgoing(record.run_dir / "companion.tlog", "SET_ATTITUDE_TARGET")
+    setpoints = companion_messages(record.run_dir / "companion.tlog", "SET_ATTITUDE_TARGET")
     t_last = max(m.time_boot_ms for m in setpoints) / 1000
     assert t_last < t_fault
-    assert any("Failsafe: offboard lost" in e for _, e in events)
+    assert any("Failsafe activated" in e for _, e in events)
     t_failsafe = _failsafe_time(record.run_dir / "companion.tlog")
     period = 1.0 / plant.config.telemetry.attitude_quaternion
     print(f"last setpoint {t_last:.2f} s, failsafe {t_failsafe:.2f} s, COM_OF_LOSS_T {loss_t}")
     assert loss_t < t_failsafe - t_last <= loss_t + period + 1e-6
     assert plant.mode != px4.FlightMode.OFFBOARD
+
+
+@pytest.mark.parametrize("configuration", ["attitude", "position"])
+def test_baseline_flies_the_ardupilot_personality(plant_link, configuration):
+    """The ArduPilot profile on the plant's ArduCopter: streams asked for, GUIDED before
+    arming, the autopilot's take-off, the climb-rate thrust meaning, its LAND mode."""
+    plant, cfg = plant_link(
+        autopilot="ardupilot",
+        trajectory__name="circle",
+        trajectory__radius_m=2.0,
+        trajectory__period_s=PERIOD_S,
+        trajectory__laps=2.0,
+        controller__name="baseline",
+        controller__configuration=configuration,
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=PERIOD_S)
+    s = record.summary
+    print(f"ardupilot {configuration}: RMS {s['rms_position_error_m']:.3f} m")
+    assert s["outcome"] == "completed", record.result.events[-6:]
+    assert s["autopilot"] == "ardupilot" and s["thrust_field"] == "climb_rate"
+    assert s["rms_position_error_m"] < 0.2
+    events = [e for _, e in record.result.events]
+    assert (
+        "phase ARM -> TAKEOFF" in events and "the autopilot's LAND mode lands the vehicle" in events
+    )
+    assert not plant.armed
+
+
+@pytest.mark.slow
+def test_mavsdk_flies_the_ardupilot_personality_in_real_time(plant_link):
+    plant, cfg = plant_link(
+        autopilot="ardupilot",
+        clock="realtime",
+        overrides={"ardupilot": {"origin_s": 0.5, "ready_s": 1.0}},  # booted a while ago
+        link__backend="mavsdk",
+        trajectory__name="hover",
+        trajectory__duration_s=5.0,
+        controller__name="baseline",
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant))
+    s = record.summary
+    assert s["outcome"] == "completed", record.result.events[-6:]
+    assert s["autopilot"] == "ardupilot" and s["rms_position_error_m"] < 0.3
+    assert not plant.armed
+
+
+def test_a_vehicle_the_wind_blows_off_its_circle_has_diverged_and_lands(plant_link):
+    # 40 m/s of wind is more than the tilt limit can hold: the estimate (and the truth) run
+    # away from the reference, and the flight must not end "completed" with a huge RMS
+    plant, cfg = plant_link(
+        overrides={"wind": {"mean_speed_m_s": 40.0}},
+        trajectory__name="circle",
+        trajectory__laps=2.0,
+        controller__name="baseline",
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant))
+    s = record.summary
+    assert s["outcome"] == "diverged", s["outcome"]
+    events = [e for _, e in record.result.events]
+    assert any(e.startswith("diverged: position error over 5 m") for e in events), events[-5:]
+    assert "requested LAND" in events

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from dmrac.companion import rotations as rot
+from dmrac import rotations as rot
 from dmrac.companion.config import CompanionConfig, OuterLoopConfig, TrajectoryConfig, load
-from dmrac.companion.outer_loop import GRAVITY_M_S2, ThrustMapping
+from dmrac.companion.outer_loop import ThrustMapping
 from dmrac.companion.trajectories import from_config
+from dmrac.constants import GRAVITY_M_S2
 from dmrac.errors import ConfigError, UserError
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
-from dmrac.companion import rotations as rot
+from dmrac import rotations as rot
 from dmrac.companion.config import EstimatorConfig
 from dmrac.companion.estimator import Ekf
 from dmrac.companion.telemetry import AttitudeSample, PositionSample
@@ -125,3 +126,50 @@ def test_late_non_finite_samples_are_rejected_and_counted():
     assert ekf.counters.late == 1
     assert ekf.counters.non_finite == 3
     assert np.allclose(st.position_m, [0.0, 0.0, -1.0], atol=0.05)
+
+
+def feed(ekf, frames):
+    """Push each frame's samples and estimate at the frame; the estimates (None or state)."""
+    out = []
+    for _, samples, att, _ in frames:
+        for s in samples + [att]:
+            ekf.push(s)
+        out.append(ekf.estimate(att.t_s))
+    return out
+
+
+def test_a_gap_below_the_bound_is_predicted_with_the_covariance_grown():
+    frames = streams(4.0, NOISE, seed=3)
+    ekf = Ekf(CFG)
+    before = feed(ekf, frames[:100])[-1]  # 2 s
+    after = feed(ekf, frames[115:116])[-1]  # 0.3 s without a sample, then one frame
+    assert after is not None
+    assert ekf.counters.gaps == 2 and ekf.counters.gap_resets == 0  # attitude and position
+    assert ekf.counters.longest_gap_s == pytest.approx(0.32)
+    # the prediction to the frame before its samples are fused: wider than at 2 s
+    ekf2 = Ekf(CFG)
+    feed(ekf2, frames[:100])
+    predicted = ekf2.estimate(frames[115][2].t_s)
+    assert np.all(predicted.std[:6] > before.std[:6])
+
+
+def test_a_gap_beyond_the_bound_ends_the_estimate_until_attitude_and_position_return():
+    frames = streams(4.0, NOISE, seed=4)
+    ekf = Ekf(CFG)
+    assert feed(ekf, frames[:100])[-1] is not None
+    gap_frame = frames[130]  # 0.62 s later (max_gap_s 0.5)
+    _, samples, att, _ = gap_frame
+    assert ekf.estimate(att.t_s) is None  # predicting that far is refused
+    assert ekf.counters.gap_resets == 1 and ekf.counters.longest_gap_s > CFG.max_gap_s
+    for s in [x for x in samples if not isinstance(x, PositionSample)] + [att]:
+        ekf.push(s)
+    assert ekf.estimate(att.t_s) is None  # attitude alone is no estimate
+    assert feed(ekf, frames[131:133])[-1] is not None  # with a position it is one again
+    # a position stream that stops alone ends it too, whatever the attitude does
+    ekf = Ekf(CFG)
+    feed(ekf, frames[:100])
+    for _, samples, att, _ in frames[100:140]:
+        for s in [x for x in samples if not isinstance(x, PositionSample)] + [att]:
+            ekf.push(s)
+        last = ekf.estimate(att.t_s)
+    assert last is None and ekf.counters.gap_resets == 1

@@ -8,14 +8,15 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
+from dmrac.companion.phases import Phase
 from dmrac.protocols.px4 import FlightMode
+from tests.support import wait_until_climbing
 
-CLIMB_S = 4.0  # well into the flight: OFFBOARD reached and the climb under way
+CLIMB_M = 0.5  # well into the flight: OFFBOARD reached and the climb under way
 
 
 @pytest.mark.parametrize(
@@ -41,11 +42,7 @@ def test_signal_mid_flight_requests_action_flushes_record_exits_0(
         text=True,
     )
     try:
-        deadline = time.monotonic() + 60.0
-        while not (plant.mode == FlightMode.OFFBOARD and plant.sim.time_s > CLIMB_S):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the flight never got under way"
-            time.sleep(0.01)
+        wait_until_climbing(plant, proc, CLIMB_M)
         assert plant.armed
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30.0)
@@ -61,5 +58,7 @@ def test_signal_mid_flight_requests_action_flushes_record_exits_0(
     events = [e["event"] for e in json.loads((run_dir / "events.json").read_text())]
     assert f"signal: requested {mode.name}, stream stopped" in events
     steps = np.load(run_dir / "steps.npz")
-    assert len(steps["data"]) == summary["steps"] > CLIMB_S * 50
+    assert len(steps["data"]) == summary["steps"]
+    phases = steps["data"][:, list(steps["names"]).index("phase")]
+    assert (phases == float(Phase.CLIMB)).sum() > 10  # the record holds the flight
     assert (run_dir / "companion.tlog").stat().st_size > 0

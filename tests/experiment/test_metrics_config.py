@@ -1,58 +1,15 @@
-"""The experiment's statistics, per-run metrics and config, without flying."""
+"""The experiment's config, without flying (its metrics: tests/test_metrics.py)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
-import numpy as np
 import pytest
-from scipy import stats
 
 from dmrac.companion.config import CompanionConfig
 from dmrac.companion.inner_loop import FlightController
 from dmrac.errors import ConfigError, UserError
 from dmrac.experiment import config as ec
-from dmrac.experiment.metrics import mean_ci95, run_metrics
-from dmrac.plant_sitl.model import TRUTH_COLUMNS
-
-
-def test_mean_ci95_is_the_student_t_half_width():
-    cell = mean_ci95([1.0, 2.0, 3.0, math.nan])  # NaN (a run that never flew) is dropped
-    assert cell["mean"] == pytest.approx(2.0)
-    assert cell["ci95"] == pytest.approx(stats.t.ppf(0.975, 2) * 1.0 / math.sqrt(3))
-    assert mean_ci95([4.0]) == {"mean": 4.0, "ci95": None}
-    assert mean_ci95([]) == {"mean": None, "ci95": None}
-
-
-def _tables(offset_m: float):
-    """20 Hz frames on a fixed reference; truth at 100 Hz, ``offset_m`` north of it for
-    the second half, level attitude; rate command 0.3 rad/s about x."""
-    t = np.arange(0.0, 10.0, 0.05)
-    names = ["t_s", "ref_p0", "ref_p1", "ref_p2", "ctl_x_rm0", "ctl_x_rm1", "ctl_x_rm2"]
-    names += ["cmd_rates0", "cmd_rates1", "cmd_rates2"]
-    steps = np.zeros((len(t), len(names)))
-    steps[:, 0] = t
-    steps[:, 3] = -4.0
-    steps[:, 7] = 0.3
-    tt = np.arange(0.0, 10.0, 0.01)
-    truth = np.zeros((len(tt), len(TRUTH_COLUMNS)))
-    truth[:, 0] = tt
-    truth[:, TRUTH_COLUMNS.index("x_m")] = np.where(tt >= 5.0, offset_m, 0.0)
-    truth[:, TRUTH_COLUMNS.index("z_m")] = -4.0
-    truth[:, TRUTH_COLUMNS.index("qw")] = 1.0
-    return (names, steps), (list(TRUTH_COLUMNS), truth)
-
-
-def test_run_metrics_on_a_known_error():
-    steps, truth = _tables(offset_m=1.0)
-    m = run_metrics(steps, truth, (0.0, 9.99), configuration="attitude")
-    assert m["rms_position_error_m"] == pytest.approx(math.sqrt(0.5), rel=1e-2)
-    assert m["max_position_error_m"] == pytest.approx(1.0)
-    assert m["time_above_0p5m_s"] == pytest.approx(5.0, abs=0.02)
-    assert m["rms_attitude_error_rad"] == pytest.approx(0.0, abs=1e-12)
-    assert m["rms_command"] == pytest.approx(0.3)
-    assert all(math.isnan(v) for v in run_metrics(steps, truth, None, "attitude").values())
 
 
 def test_the_study_config_builds_every_run():

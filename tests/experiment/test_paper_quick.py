@@ -10,10 +10,12 @@ import pytest
 
 from dmrac.cli import main
 from dmrac.experiment.config import CONTROLLERS
-from dmrac.experiment.metrics import METRICS
+from dmrac.metrics import STUDY_METRICS
 
 #: the better DMRAC configuration on this plant, measured (docs/results.md)
 BEST_DMRAC = ("tuned", "dmrac_position")
+#: 16 closed-loop runs (about 45 s here)
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +36,7 @@ def test_quick_run_completes_with_the_issue_layout(quick):
         table = summary["variants"][variant]["controllers"]
         assert set(table) == set(CONTROLLERS)
         for name in CONTROLLERS:
-            for metric in METRICS:
+            for metric in STUDY_METRICS:
                 cell = table[name][metric]
                 assert set(cell) == {"mean", "ci95"}
                 assert math.isfinite(cell["mean"]), (variant, name, metric)

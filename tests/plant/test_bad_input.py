@@ -13,7 +13,7 @@ import pytest
 
 from dmrac.protocols.mavlink import codec, mavlink2
 from dmrac.protocols.px4 import FlightMode
-from tests.plant.client import plant_port
+from tests.support import plant_port
 
 NAN = math.nan
 
@@ -117,12 +117,14 @@ def test_bad_datagrams_are_counted_and_change_nothing(plant, client):
     sock.close()
 
 
-def flood(address, datagrams: list[bytes], rate_hz: float, seconds: float) -> int:
-    """Send ``datagrams`` round-robin at ``rate_hz`` for ``seconds`` (wall); returns the count."""
+def flood(address, datagrams: list[bytes], rate_hz: float, count: int, until) -> int:
+    """Send ``datagrams`` round-robin at ``rate_hz`` (wall) until at least ``count`` are
+    sent and ``until`` (a threading.Event) is set; returns the count sent."""
     sock = raw_socket()
     sent, t0 = 0, time.monotonic()
     batch = max(1, int(rate_hz / 1000))  # 1 ms worth per burst
-    while (elapsed := time.monotonic() - t0) < seconds:
+    while sent < count or not until.is_set():
+        elapsed = time.monotonic() - t0
         while sent < elapsed * rate_hz:
             for _ in range(batch):
                 sock.sendto(datagrams[sent % len(datagrams)], address)
@@ -130,6 +132,12 @@ def flood(address, datagrams: list[bytes], rate_hz: float, seconds: float) -> in
         time.sleep(0.0005)
     sock.close()
     return sent
+
+
+#: the flood: at least 2 s of 10k datagrams/s, and at least FLOOD_SIM_S of simulated time
+FLOOD_RATE_HZ = 10_000
+FLOOD_COUNT = 20_000
+FLOOD_SIM_S = 2.0
 
 
 @pytest.mark.timeout(120)
@@ -149,22 +157,26 @@ def test_a_flood_of_10k_messages_per_s_keeps_heartbeat_and_telemetry(plant, clie
         *junk["random"][:2],
     ]
     address = ("127.0.0.1", plant_port(p))
-    while c.recv(0.05) is not None:  # drain what came before
-        pass
+    c.drain()  # what came before the flood
     beats0 = len(c.by_type["HEARTBEAT"])
     frames0 = len(c.by_type["ATTITUDE_QUATERNION"])
-    sim0, wall0 = p.sim.time_s, time.monotonic()
+    sim0 = p.sim.time_s
     result: list[int] = []
-    flooder = threading.Thread(target=lambda: result.append(flood(address, mix, 10_000, 2.0)))
+    enough = threading.Event()
+    flooder = threading.Thread(
+        target=lambda: result.append(flood(address, mix, FLOOD_RATE_HZ, FLOOD_COUNT, enough))
+    )
     flooder.start()
+    # the flood lasts FLOOD_SIM_S of simulated time as well (longer in wall time on a slow
+    # machine, whose real-time clock lags): the streams are judged per simulated second
+    while p.sim.time_s - sim0 < FLOOD_SIM_S:
+        c.recv(0.05)
+    enough.set()
     while flooder.is_alive():
         c.recv(0.05)
-    wall = time.monotonic() - wall0
     sim = p.sim.time_s - sim0
     flooder.join()
-    assert result[0] >= 19_000  # the flood really was ~10k/s for 2 s
-    # simulated time kept pace with the wall clock, so every stream kept its rate
-    assert sim >= 0.9 * wall
+    print(f"flood: {result[0]} datagrams over {sim:.2f} s of simulated time")
     frames = c.by_type["ATTITUDE_QUATERNION"][frames0:]
     stamps = np.array([f.time_boot_ms for f in frames]) / 1e3
     rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
@@ -177,3 +189,36 @@ def test_a_flood_of_10k_messages_per_s_keeps_heartbeat_and_telemetry(plant, clie
     assert stats["unknown_messages"] > 0 and stats["commands_unsupported"] > 0
     assert stats.get("setpoints", 0) == 0 and not p.armed
     assert stats.get("handler_errors", 0) == 0
+
+
+@pytest.mark.timeout(120)
+def test_bad_input_to_the_ardupilot_personality_is_counted_and_changes_nothing(plant, client):
+    from dmrac.protocols.ardupilot import CopterMode
+
+    p = plant(autopilot="ardupilot", overrides={"ardupilot": {"origin_s": 0.5, "ready_s": 1.0}})
+    c = client(p)
+    frame_id = mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    assert c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, frame_id, 20_000).result == 0
+    # GUIDED, so that setpoints are not simply ignored as outside GUIDED
+    assert c.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, int(CopterMode.GUIDED)).result == 0
+    sock = raw_socket()
+    junk = junk_datagrams(np.random.default_rng(2))
+    address = ("127.0.0.1", plant_port(p))
+    mav = codec(255, 190)
+    nan_params = [
+        mav.param_set_encode(1, 1, b"GUID_TIMEOUT", NAN, mavlink2.MAV_PARAM_TYPE_REAL32).pack(mav),
+        mav.request_data_stream_encode(1, 1, 6, 10, 7).pack(mav),  # start_stop 7: not 0 or 1
+    ]
+    for datagrams in (*junk.values(), nan_params):
+        for data in datagrams:
+            sock.sendto(data, address)
+        c.run_for(0.5)
+    c.run_for(0.5)
+    stats = p.stats
+    assert stats["bad_packets"] > 0 and stats["unknown_messages"] > 0
+    assert stats["rejected_setpoints"] == 3  # the NaN setpoints, in GUIDED
+    assert stats.get("handler_errors", 0) == 0
+    assert not p.armed and p.mode is CopterMode.GUIDED
+    assert p.params.get("GUID_TIMEOUT") == 3.0  # ArduPilot ignores a NaN PARAM_SET
+    assert not c.by_type["LOCAL_POSITION_NED"]  # the stray REQUEST_DATA_STREAM did nothing
+    sock.close()

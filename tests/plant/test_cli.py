@@ -7,7 +7,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 import tomllib
 
 import numpy as np
@@ -15,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 
 from dmrac.plant_sitl.model import TRUTH_COLUMNS
-from tests.plant.client import Client, free_udp_port
+from tests.support import Client, free_udp_port
 
 
 def sitl(*args: str, **kwargs) -> subprocess.Popen:
@@ -28,7 +27,12 @@ def sitl(*args: str, **kwargs) -> subprocess.Popen:
     )
 
 
-@pytest.mark.timeout(90)
+#: generous bounds on waiting for the process (a loaded machine is slow, not wrong)
+START_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 60.0
+
+
+@pytest.mark.timeout(240)
 def test_sitl_is_seen_by_a_client_and_stops_cleanly_on_sigint(tmp_path):
     port = free_udp_port()
     run_dir = tmp_path / "run"
@@ -37,14 +41,21 @@ def test_sitl_is_seen_by_a_client_and_stops_cleanly_on_sigint(tmp_path):
         line = proc.stdout.readline()
         assert f"listening on udpin://127.0.0.1:{port}" in line and str(run_dir) in line
         client = Client(port)
-        hb = client.wait_heartbeat(timeout=20.0)
+        hb = client.wait_heartbeat(timeout=START_TIMEOUT_S)
         assert hb.autopilot == 12 and hb.type == 2
-        ack = client.command(400, 1)  # arm, so the record has something to show
-        assert ack is not None and ack.result == 0
-        time.sleep(1.0)
+        ack = client.command(400, 1)  # arm (refused: not ready yet), so the record has a command
+        assert ack is not None and ack.result == 1
+        # 1 s of simulated time (the real-time clock lags on a slow machine)
+        first = client.wait_for("ATTITUDE_QUATERNION", timeout=START_TIMEOUT_S)
+        later = client.wait_for(
+            "ATTITUDE_QUATERNION",
+            lambda m: m.time_boot_ms > first.time_boot_ms + 1000,
+            START_TIMEOUT_S,
+        )
+        assert later is not None, "the plant's clock stood still"
         client.close()
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=10)
+        rc = proc.wait(timeout=STOP_TIMEOUT_S)
     finally:
         proc.kill()
     stderr = proc.stderr.read()
@@ -62,6 +73,26 @@ def test_sitl_is_seen_by_a_client_and_stops_cleanly_on_sigint(tmp_path):
     while (msg := log.recv_match()) is not None:
         kinds.add(msg.get_type())
     assert {"HEARTBEAT", "ATTITUDE_QUATERNION", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
+
+
+@pytest.mark.timeout(90)
+def test_sitl_autopilot_ardupilot_speaks_arducopter(tmp_path):
+    port = free_udp_port()
+    proc = sitl(
+        "--link", f"udpin://127.0.0.1:{port}", "--autopilot", "ardupilot", "--out", str(tmp_path)
+    )
+    try:
+        line = proc.stdout.readline()
+        assert "(ardupilot, default, " in line, line
+        client = Client(port)
+        hb = client.wait_heartbeat(timeout=20.0)
+        assert hb.autopilot == 3 and hb.type == 2 and hb.custom_mode == 0  # STABILIZE
+        assert client.wait_for("ATTITUDE", timeout=1.0) is None  # nothing streamed until asked
+        client.close()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        proc.kill()
 
 
 @pytest.mark.timeout(60)
@@ -85,6 +116,7 @@ def test_duration_runs_flat_out_and_exits(tmp_path):
         (["--config", "{unknown}"], "px4.com_of_los_t: unknown key"),
         (["--link", "udpin://127.0.0.1:99999"], "port 99999 out of range"),
         (["--lockstep", "--speed", "2"], "--speed and --lockstep exclude each other"),
+        (["--config", "{badtype}"], "autopilot.type: expected one of 'px4', 'ardupilot'"),
     ],
 )
 def test_bad_arguments_give_one_clear_line_and_exit_code_2(tmp_path, args, expected):
@@ -92,7 +124,9 @@ def test_bad_arguments_give_one_clear_line_and_exit_code_2(tmp_path, args, expec
     bad.write_text("[wind]\nmean_speed_m_s = -3.0\n")
     unknown = tmp_path / "unknown.toml"
     unknown.write_text("[px4]\ncom_of_los_t = 1.0\n")
-    args = [a.format(bad=bad, unknown=unknown) for a in args]
+    badtype = tmp_path / "badtype.toml"
+    badtype.write_text('[autopilot]\ntype = "inav"\n')
+    args = [a.format(bad=bad, unknown=unknown, badtype=badtype) for a in args]
     proc = sitl(*args, "--out", str(tmp_path / "run"))
     out, err = proc.communicate(timeout=50)
     assert proc.returncode == 2

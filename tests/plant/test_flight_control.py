@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from dmrac.companion.rotations import euler_to_quaternion
 from dmrac.plant_sitl.model import AttitudeTarget, ModelConfig, PositionTarget, Simulator
+from dmrac.rotations import euler_to_quaternion
 
 pytestmark = pytest.mark.timeout(60)
 

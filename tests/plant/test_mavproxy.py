@@ -15,109 +15,27 @@ ground stations send.
 from __future__ import annotations
 
 import asyncio
-import os
 import re
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
-MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
+from tests.support import MavProxy, free_udp_port, make_plant
+
+#: real-time flights through a MAVProxy subprocess (about 25 s here)
+pytestmark = pytest.mark.slow
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def make_plant(run_dir: Path, link: str):
-    from dmrac.plant_sitl import Plant, load_scenario
-
-    return Plant(
-        load_scenario("calm"), links=[link], clock="realtime", speed=1.0, seed=0, run_dir=run_dir
+def realtime_plant(run_dir: Path, link: str, autopilot: str = "px4", overrides=None):
+    return make_plant(
+        "calm",
+        overrides=overrides,
+        links=[link],
+        clock="realtime",
+        run_dir=run_dir,
+        autopilot=autopilot,
     )
-
-
-class MavProxy:
-    """A MAVProxy subprocess whose stdout goes (unbuffered) to a file we can poll."""
-
-    def __init__(self, tmp_path: Path, master_port: int, out_port: int | None, interactive: bool):
-        self.dir = tmp_path / "mavproxy"
-        self.dir.mkdir()
-        self.out_path = self.dir / "stdout.txt"
-        args = [
-            sys.executable,
-            str(MAVPROXY),
-            f"--master=udpout:127.0.0.1:{master_port}",
-            f"--state-basedir={self.dir}",
-            "--default-modules=mode,cmdlong",
-            "--streamrate=-1",
-            "--cmd=set flushlogs 1",  # so the tlog is complete when we read it
-        ]
-        if out_port is not None:
-            args.append(f"--out=udpout:127.0.0.1:{out_port}")
-        if not interactive:
-            args.append("--non-interactive")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        env.pop("DISPLAY", None)
-        self._out = open(self.out_path, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            args,
-            stdin=subprocess.PIPE if interactive else subprocess.DEVNULL,
-            stdout=self._out,
-            stderr=subprocess.STDOUT,
-            cwd=self.dir,
-            env=env,
-            text=True,
-        )
-
-    def output(self) -> str:
-        return self.out_path.read_text(errors="replace")
-
-    def send(self, line: str) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(line + "\n")
-        self.proc.stdin.flush()
-
-    def wait_for(self, text: str, timeout: float, after: int = 0) -> int:
-        """Wait until ``text`` appears in stdout past offset ``after``; its end offset."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            out = self.output()
-            i = out.find(text, after)
-            if i >= 0:
-                return i + len(text)
-            assert self.proc.poll() is None, f"MAVProxy exited ({self.proc.returncode}):\n{out}"
-            time.sleep(0.1)
-        raise AssertionError(f"MAVProxy never printed {text!r} in {timeout} s:\n{self.output()}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._out.close()
-
-    def tlog_modes(self) -> list[str]:
-        """Mode names of the vehicle's heartbeats in MAVProxy's telemetry log, in order."""
-        from pymavlink import mavutil
-
-        tlog = self.dir / "mav.tlog"
-        assert tlog.exists(), f"no telemetry log in {self.dir}: {list(self.dir.iterdir())}"
-        log = mavutil.mavlink_connection(str(tlog))
-        modes = []
-        while (hb := log.recv_match(type="HEARTBEAT")) is not None:
-            if hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1:
-                modes.append(mavutil.mode_string_v10(hb))
-        log.close()
-        return modes
 
 
 @pytest.mark.timeout(120)
@@ -128,7 +46,7 @@ def test_mavproxy_routes_between_plant_and_mavsdk(tmp_path):
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     plant_port, client_port = free_udp_port(), free_udp_port()
-    plant = make_plant(tmp_path, f"udpin://127.0.0.1:{plant_port}")
+    plant = realtime_plant(tmp_path, f"udpin://127.0.0.1:{plant_port}")
     mp = None
 
     async def first(gen, pred=lambda v: True, timeout=10.0, what="value"):
@@ -171,7 +89,8 @@ def test_mavproxy_routes_between_plant_and_mavsdk(tmp_path):
             q = await first(tel.subscribe_attitude_quaternion(), what="attitude")
             assert abs(q.w**2 + q.x**2 + q.y**2 + q.z**2 - 1.0) < 0.02, q
             pv = await first(tel.subscribe_position_velocity_ned(), what="position")
-            assert abs(pv.position.down_m) < 0.5, pv
+            # at rest: the local frame's offset (EKF2's origin vs the vehicle), nothing more
+            assert abs(pv.position.down_m - plant.local_z_offset_m) < 0.1, pv
             bat = await first(tel.subscribe_battery(), what="battery")
             assert bat.voltage_v > 5.0, bat
             assert await first(tel.subscribe_armed(), what="armed state") is False
@@ -201,7 +120,7 @@ def test_mavproxy_routes_between_plant_and_mavsdk(tmp_path):
 def test_mavproxy_ground_station_sees_vehicle_and_mode(tmp_path):
     """MAVProxy alone as the GCS: it detects the vehicle, switches HOLD / POSCTL, sees both."""
     plant_port = free_udp_port()
-    plant = make_plant(tmp_path, f"udpin://127.0.0.1:{plant_port}")
+    plant = realtime_plant(tmp_path, f"udpin://127.0.0.1:{plant_port}")
     mp = None
     try:
         plant.start()
@@ -232,3 +151,43 @@ def test_mavproxy_ground_station_sees_vehicle_and_mode(tmp_path):
     modes = mp.tlog_modes()
     first, second = (name for name, _ in switches)
     assert first in modes and second in modes[modes.index(first) :], modes
+
+
+@pytest.mark.timeout(120)
+def test_mavproxy_flies_the_ardupilot_personality_as_arducopter(tmp_path):
+    """MAVProxy, ArduPilot's own ground station: it asks for its streams (REQUEST_DATA_STREAM,
+    --streamrate 4), names the modes as ArduCopter's, switches them with its `mode` command,
+    and arms in GUIDED once the EKF is ready."""
+    plant_port = free_udp_port()
+    quick = {"ardupilot": {"origin_s": 1.0, "ready_s": 2.0}}
+    plant = realtime_plant(tmp_path, f"udpin://127.0.0.1:{plant_port}", "ardupilot", quick)
+    mp = None
+    try:
+        plant.start()
+        mp = MavProxy(tmp_path, plant_port, None, interactive=True, streamrate=4)
+        at = mp.wait_for("Detected vehicle 1:1", 20)
+        at = mp.wait_for("online system 1", 5, at)
+        for mode in ("GUIDED", "LOITER", "GUIDED"):
+            mp.send(f"mode {mode}")
+            at = mp.wait_for(f"Mode {mode}", 10, at)
+        # streamed once MAVProxy asks for it (REQUEST_DATA_STREAM ALL, every 15 s)
+        for _ in range(12):
+            mp.send("status GLOBAL_POSITION_INT")
+            time.sleep(2.0)
+            if "GLOBAL_POSITION_INT {" in mp.output()[at:]:
+                break
+        at = mp.wait_for("GLOBAL_POSITION_INT {", 1, at)
+        mp.wait_for("EKF3 IMU0 is using GPS", 10)
+        mp.send("long COMPONENT_ARM_DISARM 1")
+        at = mp.wait_for("Arming motors", 10, at)
+        mp.send("status HEARTBEAT")
+        mp.wait_for("HEARTBEAT {", 5, at)
+        out = mp.output()
+        assert "autopilot : 3" in out, f"vehicle heartbeat not ArduPilot:\n{out}"
+        assert plant.armed and plant.mode_name == "GUIDED"
+    finally:
+        try:
+            if mp is not None:
+                mp.stop()
+        finally:
+            plant.stop()

@@ -2,7 +2,8 @@
 
 One flight over UDP loopback in real time (MAVSDK stamps setpoints with its own clock, so no
 lockstep) covers the whole sequence: connect, health, telemetry, arm, takeoff, offboard with
-each setpoint type, offboard stop to HOLD, land, disarm. The flight runs once per module
+each setpoint type (entered MAVSDK's canonical way: ``set_position_ned`` then ``start()`` at
+once, which PX4 accepts), offboard stop to HOLD, land, disarm. The flight runs once per module
 (the ``flight`` fixture), recording each step's outcome; ``test_step[<name>]`` then reports
 every step on its own, so a failure names the step and says why. A step that fails aborts the
 steps that need it ("not reached"). Positions are checked on the plant's truth
@@ -14,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+
+from tests.support import free_udp_port, make_plant
 
 STEPS = [
     "connect",
@@ -52,12 +54,8 @@ TAKEOFF_ALT_M = 3.0  # set through MIS_TAKEOFF_ALT (default 2.5) to see the para
 POSITION_TOL_M = 0.3
 FLIGHT_BUDGET_S = 150.0  # the whole flight, every step's waits included
 HOME = (47.397742, 8.545594, 488.0)  # the plant's default home (PX4 SITL's), calm scenario
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+#: one real-time flight of about a minute
+pytestmark = pytest.mark.slow
 
 
 class StepFailed(AssertionError):
@@ -97,6 +95,10 @@ class Flight:
 
     def pos(self) -> np.ndarray:
         return np.array(self.state().position_ned_m, dtype=float)
+
+    def to_local(self, true_ned) -> np.ndarray:
+        """The true NED point in the autopilot's local frame (its origin offset at rest)."""
+        return np.asarray(true_ned, dtype=float) + [0.0, 0.0, self.plant.local_z_offset_m]
 
     def truth_euler_deg(self) -> np.ndarray | None:
         e = getattr(self.state(), "euler_rad", None)
@@ -263,10 +265,10 @@ async def fly(fl: Flight) -> None:
             pv = await first(tel.subscribe_position_velocity_ned())
             p = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m])
             v = np.array([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s])
-            truth = fl.pos()
+            truth = fl.to_local(fl.pos())
             check(
                 np.linalg.norm(p - truth) < 0.5,
-                f"position_velocity_ned {p.round(3)} far from truth {truth.round(3)}",
+                f"position_velocity_ned {p.round(3)} far from truth {truth.round(3)} (local)",
             )
             check(np.linalg.norm(v) < 0.5, f"at rest, velocity should be ~0: {v.round(3)}")
 
@@ -348,26 +350,26 @@ async def fly(fl: Flight) -> None:
         def yaw_deg() -> float:
             return float(fl.euler_deg()[2])
 
-        async def stream_then_start(set_first):
-            # PX4/issue rule: offboard entry needs setpoints for over 1 s at over 2 Hz.
-            # MAVSDK streams at 20 Hz once set; it gives up ~3 s later if not in OFFBOARD.
+        async def set_then_start(set_first):
+            # MAVSDK's canonical entry: one setpoint, then start() at once. PX4 takes it:
+            # a setpoint younger than COM_OF_LOSS_T is all OFFBOARD needs.
             await set_first()
-            await asyncio.sleep(1.5)
             await off.start()
             await until(lambda: fl.tel.mode == FlightMode.OFFBOARD, 3, "heartbeat shows OFFBOARD")
             check(await off.is_active(), "offboard.is_active() false after start")
 
         async def offb_position():
-            p0 = fl.pos()
-            target = np.array([p0[0] + 2.0, p0[1] - 1.0, -4.0])
+            p0 = fl.to_local(fl.pos())
+            target = np.array([p0[0] + 2.0, p0[1] - 1.0, -4.0])  # local frame
+            expected = target - [0.0, 0.0, fl.plant.local_z_offset_m]  # true frame
             yaw = yaw_deg()
             ctx["yaw"] = yaw
             sp = PositionNedYaw(*map(float, target), yaw)
-            await stream_then_start(lambda: off.set_position_ned(sp))
+            await set_then_start(lambda: off.set_position_ned(sp))
             await until(
-                lambda: np.linalg.norm(fl.pos() - target) < POSITION_TOL_M,
+                lambda: np.linalg.norm(fl.pos() - expected) < POSITION_TOL_M,
                 20,
-                f"truth within {POSITION_TOL_M} m of {target.round(2)} for 1 s "
+                f"truth within {POSITION_TOL_M} m of {expected.round(2)} for 1 s "
                 f"(now {fl.pos().round(2)})",
                 hold_s=1.0,
             )
@@ -454,7 +456,7 @@ async def fly(fl: Flight) -> None:
 
         async def offb_stop():
             # back to a position setpoint here, then leave offboard
-            p = fl.pos()
+            p = fl.to_local(fl.pos())
             sp = PositionNedYaw(float(p[0]), float(p[1]), float(p[2]), yaw_deg())
             await off.set_position_ned(sp)
             await asyncio.sleep(2.0)
@@ -494,17 +496,10 @@ async def fly(fl: Flight) -> None:
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
-    from dmrac.plant_sitl import Plant, load_scenario
-
     run_dir = tmp_path_factory.mktemp("mavsdk_flight")
     port = free_udp_port()
-    plant = Plant(
-        load_scenario("calm"),
-        links=[f"udpout://127.0.0.1:{port}"],
-        clock="realtime",
-        speed=1.0,
-        seed=0,
-        run_dir=run_dir,
+    plant = make_plant(
+        "calm", links=[f"udpout://127.0.0.1:{port}"], clock="realtime", run_dir=run_dir
     )
     fl = Flight(plant, port)
     error: list[BaseException] = []

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from dmrac.constants import GRAVITY_M_S2
 from dmrac.errors import ConfigError
 from dmrac.plant_sitl.model import (
     TRUTH_COLUMNS,
@@ -19,7 +20,6 @@ from dmrac.plant_sitl.model.dynamics import N_STATE, vehicle_derivative
 from dmrac.plant_sitl.model.wind import w20_for_level
 
 pytestmark = pytest.mark.timeout(60)
-G = 9.80665
 RATES = slice(10, 13)
 
 
@@ -47,7 +47,7 @@ def test_hover_equilibrium_at_the_hover_thrust():
     sim.step(400)
     s = sim.state
     np.testing.assert_allclose(s.motor_speed_rad_s, sim.hover_rotor_speed_rad_s, rtol=1e-9)
-    np.testing.assert_allclose(s.specific_force_body_m_s2, [0.0, 0.0, -G], atol=1e-9)
+    np.testing.assert_allclose(s.specific_force_body_m_s2, [0.0, 0.0, -GRAVITY_M_S2], atol=1e-9)
     np.testing.assert_allclose(s.velocity_ned_m_s, 0.0, atol=1e-9)
     np.testing.assert_allclose(s.omega_body_rad_s, 0.0, atol=1e-9)
     assert abs(s.position_ned_m[2] + 5.0) < 1e-9
@@ -62,11 +62,13 @@ def test_free_fall_accelerates_at_g():
     assert not sim.armed and np.all(s.motor_speed_rad_s == 0.0)
     # at rest in still air there is no drag yet: the accelerometer reads zero, a_d = g
     np.testing.assert_array_equal(s.specific_force_body_m_s2, 0.0)
-    assert s.velocity_ned_m_s[2] / sim.physics_dt_s == pytest.approx(G, rel=2e-4)
+    assert s.velocity_ned_m_s[2] / sim.physics_dt_s == pytest.approx(GRAVITY_M_S2, rel=2e-4)
     # and later the fall follows v = g / k (1 - exp(-k t)) with the linear drag k = D_z / m
     sim.step(399)
     k = sim.config.vehicle.body_drag_coeff_n_s_m[2] / sim.config.vehicle.mass_kg
-    assert sim.state.velocity_ned_m_s[2] == pytest.approx(G / k * (1 - math.exp(-k)), rel=1e-9)
+    assert sim.state.velocity_ned_m_s[2] == pytest.approx(
+        GRAVITY_M_S2 / k * (1 - math.exp(-k)), rel=1e-9
+    )
     np.testing.assert_array_equal(s.velocity_ned_m_s[:2], 0.0)
     assert not s.landed
 
@@ -122,7 +124,7 @@ def test_ground_holds_a_disarmed_vehicle_without_sinking():
     s = sim.state
     assert lowest == 0.0 and s.landed
     np.testing.assert_array_equal(s.velocity_ned_m_s, 0.0)
-    np.testing.assert_allclose(s.specific_force_body_m_s2, [0.0, 0.0, -G], atol=1e-12)
+    np.testing.assert_allclose(s.specific_force_body_m_s2, [0.0, 0.0, -GRAVITY_M_S2], atol=1e-12)
 
 
 def test_touchdown_does_not_bounce_and_lands():
@@ -235,6 +237,28 @@ def test_cg_offset_needs_a_rate_integrator_to_hold_attitude():
     # the forward CG is carried by the front motors (1 and 3) and the vehicle stays level
     assert s.motor_speed_rad_s[[0, 2]].mean() > s.motor_speed_rad_s[[1, 3]].mean() + 20.0
     assert np.abs(s.euler_rad[:2]).max() < math.radians(1.0)
+
+
+def test_a_weak_rotor_gives_less_thrust_and_a_moment_the_autopilot_holds():
+    weak = {"true": {"rotor_effectiveness": [0.75, 1.0, 1.0, 1.0]}}
+    base, damaged = _hovering(), _hovering(weak)
+    dx_base, dx_weak = _derivative(base), _derivative(damaged)
+    # rotor 1 (front right, ccw) at 75 %: a quarter of its hover thrust T_h = m g / 4 is lost
+    t_h = 1.5 * GRAVITY_M_S2 / 4.0
+    assert dx_weak[5] - dx_base[5] == pytest.approx(0.25 * t_h / 1.5, rel=1e-6)  # sinks
+    # it sits 0.22 m right of the CG: the lost lift rolls the vehicle right (positive), and,
+    # 0.13 m forward, pitches it nose down
+    i_xx = 0.029125
+    assert dx_weak[10] - dx_base[10] == pytest.approx(0.22 * 0.25 * t_h / i_xx, rel=1e-6)
+    assert dx_weak[11] - dx_base[11] < 0.0
+    # in closed loop the rate integrator takes it: the vehicle stays level, rotor 1 faster
+    damaged.set_target(None)
+    damaged.step(int(10.0 / damaged.physics_dt_s))
+    s = damaged.state
+    assert s.motor_speed_rad_s[0] > s.motor_speed_rad_s[1:].max() + 20.0
+    assert np.abs(s.euler_rad[:2]).max() < math.radians(2.0)
+    with pytest.raises(ConfigError, match="rotor_effectiveness"):
+        ModelConfig.from_dict({"true": {"rotor_effectiveness": [0.75, 1.0, 1.0]}})
 
 
 def test_same_seed_and_inputs_give_identical_truth():

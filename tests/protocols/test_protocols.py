@@ -6,6 +6,9 @@ from hypothesis import strategies as st
 
 from dmrac.errors import UserError
 from dmrac.protocols import lockstep, setpoints
+from dmrac.protocols.ardupilot import CopterMode, set_mode_params
+from dmrac.protocols.ardupilot import base_mode as ardupilot_base_mode
+from dmrac.protocols.ardupilot import decode_custom_mode as ardupilot_decode
 from dmrac.protocols.geo import Home
 from dmrac.protocols.mavlink import codec, mavlink2
 from dmrac.protocols.px4 import (
@@ -56,7 +59,7 @@ def test_px4_mode_numbers():
     assert encode_custom_mode(FlightMode.LAND) == (4 << 16) | (6 << 24)
     for mode in FlightMode:
         assert decode_custom_mode(encode_custom_mode(mode)) is mode
-    assert mode_from_numbers(4, 0) is FlightMode.HOLD
+    assert mode_from_numbers(4, 0) is FlightMode.MISSION  # Commander.cpp: AUTO, no sub mode
     assert mode_from_numbers(99, 0) is None
 
 
@@ -134,3 +137,55 @@ def test_lockstep_ack_is_exact():
 def test_geo_roundtrip(n, e, d):
     home = Home(47.397742, 8.545594, 488.0)
     assert home.to_local(*home.to_global(n, e, d)) == pytest.approx((n, e, d), abs=1e-6)
+
+
+def test_ardupilot_mode_numbers_and_base_mode():
+    # ArduCopter/mode.h: flat numbers in custom_mode
+    for name, number in (("STABILIZE", 0), ("ALT_HOLD", 2), ("AUTO", 3), ("GUIDED", 4),
+                         ("LOITER", 5), ("RTL", 6), ("LAND", 9), ("GUIDED_NOGPS", 20)):  # fmt: skip
+        assert CopterMode[name] == number
+        assert ardupilot_decode(number) is CopterMode[name]
+    assert ardupilot_decode(10) is None  # no mode 10
+    assert set_mode_params(CopterMode.GUIDED)[:2] == (1.0, 4.0)
+    # GCS_MAVLINK_Copter::base_mode: STABILIZE | MANUAL_INPUT | CUSTOM (+ GUIDED, + ARMED)
+    assert ardupilot_base_mode(False, False) == 81  # what ArduCopter SITL sends disarmed
+    assert ardupilot_base_mode(True, True) == 81 | 8 | 128
+
+
+def test_position_force_bit_only_matters_with_an_acceleration():
+    mav = codec(1, 191)
+    force = setpoints.POS_FORCE_SET
+    # 4088: position used, velocity / acceleration / yaw ignored, FORCE set (PX4 takes it)
+    assert 0xFF8 == 4088 and 4088 & force
+    parsed = setpoints.parse_position(
+        roundtrip(mav.set_position_target_local_ned_encode(0, 1, 1, 1, 4088, 1, 2, -3, *[0.0] * 8))
+    )
+    assert parsed.position_m == pytest.approx((1.0, 2.0, -3.0))
+    assert parsed.type_mask == 4088
+    accel = mav.set_position_target_local_ned_encode(
+        0, 1, 1, 1, force | 0x3F, 0, 0, 0, 0, 0, 0, 0.0, 0.0, 1.0, 0, 0
+    )
+    with pytest.raises(setpoints.SetpointError, match="FORCE with an acceleration"):
+        setpoints.parse_position(roundtrip(accel))
+
+
+def test_position_frames_are_the_callers_choice():
+    msg = codec(1, 191).set_position_target_local_ned_encode(
+        0, 1, 1, setpoints.FRAME_BODY_OFFSET_NED, 0xDF8, 1, 0, 0, *[0.0] * 8
+    )
+    with pytest.raises(setpoints.SetpointError, match="coordinate_frame"):
+        setpoints.parse_position(roundtrip(msg))
+    frames = (setpoints.FRAME_LOCAL_NED, setpoints.FRAME_BODY_OFFSET_NED)
+    assert setpoints.parse_position(roundtrip(msg), frames).frame == setpoints.FRAME_BODY_OFFSET_NED
+
+
+def test_attitude_throttle_ignore_is_nan_thrust_not_an_error():
+    mask = setpoints.ATT_IGNORE_RATES | setpoints.ATT_IGNORE_THRUST
+    msg = codec(1, 191).set_attitude_target_encode(0, 1, 1, mask, [1, 0, 0, 0], 0, 0, 0, 0.9)
+    parsed = setpoints.parse_attitude(roundtrip(msg))
+    assert math.isnan(parsed.thrust) and parsed.q_norm == pytest.approx(1.0)
+
+
+def test_px4_mode_names_for_statustext():
+    assert FlightMode.POSCTL.ui_name == "Position" and FlightMode.RTL.ui_name == "Return"
+    assert FlightMode.OFFBOARD.ui_name == "Offboard"

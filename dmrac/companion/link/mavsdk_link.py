@@ -8,10 +8,15 @@ talks to that system only.
 
 Differences that matter:
 - MAVSDK stamps setpoints with its own clock and re-sends the last one at 20 Hz. That resend
-  would hide a dead controller, so this link has its own watchdog: when no new setpoint has
-  come from the session for ``watchdog_periods`` frame periods (at least 0.5 s) it destroys
-  the offboard plugin, which ends MAVSDK's resend without requesting a mode; the
-  autopilot's offboard-loss failsafe then acts. No lockstep: fly the plant in real time.
+  would hide a dead controller, so this link has its own watchdog: when nothing (no
+  setpoint, no tick) has come from the session for ``watchdog_periods`` frame periods (at
+  least 0.5 s) it destroys the offboard plugin, which ends MAVSDK's resend without
+  requesting a mode; the autopilot's offboard-loss failsafe then acts. A frame the session
+  deliberately answers without a setpoint (a tick: ArduPilot's own take-off) pauses the
+  resend the same way; the next setpoint resumes it. No lockstep: fly the plant in real
+  time.
+- MAVSDK has no MAVLink 2 signing: the backend sends unsigned (the session records so at
+  connect) and refuses to start with ``link.signing_key`` set.
 - LOCAL_POSITION_NED arrives without a timestamp in MAVSDK's PositionVelocityNed, and
   MAVSDK's subscriptions call back in no fixed order; it is stamped with the newest
   autopilot time seen on any stream (at most one frame late), so it is never "late".
@@ -27,35 +32,56 @@ import time
 
 import numpy as np
 
-from dmrac.companion.config import LinkConfig
+from dmrac.companion.config import MAVSDK_CANNOT_SIGN, LinkConfig
 from dmrac.companion.link import Link, LinkError
-from dmrac.companion.profiles import AutopilotProfile, Mode
-from dmrac.companion.rotations import quaternion_to_euler
+from dmrac.companion.profiles import AutopilotProfile, Mode, VehicleIdentity
 from dmrac.companion.telemetry import (
     AttitudeSample,
     CommandAck,
     Event,
     Heartbeat,
+    HomePosition,
     ImuSample,
     LandedState,
     ParamValue,
     PositionSample,
     StatusText,
+    SysStatus,
 )
-from dmrac.protocols import px4
 from dmrac.protocols.mavlink import mavlink2
 from dmrac.protocols.urls import LinkUrl
+from dmrac.rotations import quaternion_to_euler
 
-TELEMETRY_RATE_HZ = 50.0
+TELEMETRY_RATE_HZ = 50.0  # the state streams' rate unless the profile asks for another
+#: MAVSDK's autopilot and vehicle kinds as the HEARTBEAT numbers the profiles check
+_AUTOPILOTS = {
+    "PX4": mavlink2.MAV_AUTOPILOT_PX4,
+    "ARDUPILOT": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    "GENERIC": mavlink2.MAV_AUTOPILOT_GENERIC,
+}
+#: MAVSDK's rate setter of each status stream the profiles may ask for
+_STATUS_SETTERS = {
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: "set_rate_health",
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: "set_rate_home",
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "set_rate_landed_state",
+}
+_VEHICLES = {
+    "MULTICOPTER": mavlink2.MAV_TYPE_QUADROTOR,
+    "FIXED_WING": mavlink2.MAV_TYPE_FIXED_WING,
+    "ROVER": mavlink2.MAV_TYPE_GROUND_ROVER,
+    "SUBMARINE": mavlink2.MAV_TYPE_SUBMARINE,
+}
 #: wall seconds. A busy CPU can stall a healthy process for 0.2 s; 0.5 s still stops a dead
 #: controller's stream in half of PX4's default COM_OF_LOSS_T (1 s).
 MIN_WATCHDOG_S = 0.5
 
 
 class MavsdkLink(Link):
-    def __init__(self, cfg: LinkConfig, profile: AutopilotProfile, watchdog_periods: int = 3):
+    def __init__(self, cfg: LinkConfig, watchdog_periods: int = 3):
+        if cfg.signing_key:  # the config refuses it too; this backend says so itself
+            raise LinkError(f"link.signing_key {cfg.signing_key}: {MAVSDK_CANNOT_SIGN}")
         self.cfg = cfg
-        self.profile = profile
+        self.profile: AutopilotProfile | None = None
         self.url = LinkUrl.parse(cfg.url)
         self.events: queue.Queue[Event] = queue.Queue()
         self.loop = asyncio.new_event_loop()
@@ -63,7 +89,8 @@ class MavsdkLink(Link):
         self.watchdog_periods = watchdog_periods
         self.streaming = True
         self.watchdog_fired = False
-        self._last_setpoint_wall: float | None = None
+        self._last_call_wall: float | None = None  # the session's last setpoint or tick
+        self._resending = False  # a setpoint was given since the last tick
         self._frame_period_s = 1.0 / TELEMETRY_RATE_HZ
         self._t_us = 0  # latest attitude (frame) time
         self._newest_us = 0  # newest autopilot time on any stream
@@ -79,24 +106,38 @@ class MavsdkLink(Link):
     def _spawn(self, coro) -> None:
         asyncio.run_coroutine_threadsafe(coro, self.loop)
 
-    def connect(self, timeout_s: float) -> None:
+    def connect(self, timeout_s: float) -> VehicleIdentity:
         self.thread.start()
         try:
-            self._run(self._connect(timeout_s), timeout_s + 10.0)
+            return self._run(self._connect(timeout_s), timeout_s + 10.0)
         except LinkError:
             raise
         except Exception as exc:
             raise LinkError(f"MAVSDK cannot open {self.url}: {exc}") from None
 
-    async def _connect(self, timeout_s: float) -> None:
+    def configure(
+        self, profile: AutopilotProfile, rates_hz: dict[int, float], timeout_s: float
+    ) -> None:
+        self.profile = profile
+        rate = rates_hz.get(mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, TELEMETRY_RATE_HZ)
+        status = {k: v for k, v in rates_hz.items() if k in _STATUS_SETTERS}
+        try:
+            self._run(self._configure(rate, status, timeout_s), timeout_s + 10.0)
+        except LinkError:
+            raise
+        except Exception as exc:
+            raise LinkError(f"MAVSDK cannot set up the telemetry of {self.url}: {exc}") from None
+
+    async def _connect(self, timeout_s: float) -> VehicleIdentity:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+        kind = ComponentType.GROUND_STATION if self.cfg.gcs_heartbeat else None
         self._sdk = Mavsdk(
-            Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+            Configuration.create_with_component_type(kind or ComponentType.COMPANION_COMPUTER)
         )
         await self._sdk.add_any_connection(str(self.url))
         self._system = await self._sdk.first_autopilot(timeout_s=timeout_s)
@@ -107,13 +148,25 @@ class MavsdkLink(Link):
         self._act = ActionAsync(self._system)
         self._off = OffboardAsync(self._system)
         self._param = ParamAsync(self._system)
-        for setter in (
-            self._tel.set_rate_attitude_quaternion,
-            self._tel.set_rate_imu,
-            self._tel.set_rate_position_velocity_ned,
-        ):
+        autopilot = (await self._system.autopilot_type()).name
+        vehicle = (await self._system.vehicle_type()).name
+        return VehicleIdentity(
+            _AUTOPILOTS.get(autopilot, mavlink2.MAV_AUTOPILOT_INVALID),
+            _VEHICLES.get(vehicle, mavlink2.MAV_TYPE_GENERIC),
+        )
+
+    async def _configure(self, rate_hz: float, status: dict[int, float], timeout_s: float) -> None:
+        setters = [
+            (self._tel.set_rate_attitude_quaternion, rate_hz),
+            (self._tel.set_rate_imu, rate_hz),
+            (self._tel.set_rate_position_velocity_ned, rate_hz),
+        ]
+        # where the autopilot streams nothing by itself (ArduPilot), the status streams the
+        # session reads too: SYS_STATUS (health), HOME_POSITION, EXTENDED_SYS_STATE
+        setters += [(getattr(self._tel, _STATUS_SETTERS[m]), hz) for m, hz in status.items()]
+        for setter, hz in setters:
             try:
-                await setter(TELEMETRY_RATE_HZ)
+                await setter(hz)
             except Exception as exc:  # a rate the autopilot refuses is not fatal
                 self.events.put(StatusText(f"MAVSDK: set rate failed: {exc}"))
         subs = (
@@ -125,6 +178,8 @@ class MavsdkLink(Link):
             (self._tel.subscribe_armed(), self._on_armed),
             (self._tel.subscribe_landed_state(), self._on_landed),
             (self._tel.subscribe_status_text(), self._on_text),
+            (self._tel.subscribe_health(), self._on_health),
+            (self._tel.subscribe_home(), self._on_home),
         )
         self._mode_name, self._armed = "UNKNOWN", False
         for gen, handler in subs:
@@ -180,9 +235,7 @@ class MavsdkLink(Link):
         )
 
     def _heartbeat_event(self) -> None:
-        mode = px4.FlightMode.__members__.get(self._mode_name)
-        custom = px4.encode_custom_mode(mode) if mode is not None else 0
-        self.events.put(Heartbeat(custom, self._armed))
+        self.events.put(Heartbeat(None, self._armed, self._mode_name))
 
     def _on_mode(self, mode) -> None:
         self._mode_name = mode.name
@@ -193,10 +246,19 @@ class MavsdkLink(Link):
         self._heartbeat_event()
 
     def _on_landed(self, state) -> None:
-        self.events.put(LandedState(state.name == "ON_GROUND"))
+        if state.name != "UNKNOWN":  # an autopilot without a land detector says nothing
+            self.events.put(LandedState(state.name == "ON_GROUND"))
 
     def _on_text(self, text) -> None:
         self.events.put(StatusText(str(text.text)))
+
+    def _on_health(self, health) -> None:
+        self.events.put(SysStatus(bool(health.is_armable)))
+
+    def _on_home(self, home) -> None:
+        """MAVSDK reports home geodetic; the local frame's origin is not known here, so the
+        event says only that there is one (position NaN)."""
+        self.events.put(HomePosition(np.full(3, np.nan)))
 
     def poll(self, timeout_s: float) -> list[Event]:
         out: list[Event] = []
@@ -225,21 +287,56 @@ class MavsdkLink(Link):
         self._spawn(self._call(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, call))
 
     def request_mode(self, mode: Mode) -> None:
-        if mode == Mode.OFFBOARD:
-            if self._off is not None:
-                self._spawn(self._call(mavlink2.MAV_CMD_DO_SET_MODE, self._off.start()))
+        if mode == Mode.OFFBOARD:  # MAVSDK enters PX4's OFFBOARD / ArduPilot's GUIDED
+
+            async def start():
+                if self._off is None:
+                    from mavsdk.asyncio.plugins.offboard import OffboardAsync
+
+                    self._off = OffboardAsync(self._system)
+                await self._off.start()
+
+            self._spawn(self._call(mavlink2.MAV_CMD_DO_SET_MODE, start()))
             return
-        call = self._act.land() if mode == Mode.LAND else self._act.hold()
+        calls = {Mode.LAND: self._act.land, Mode.RETURN: self._act.return_to_launch}
+        call = calls.get(mode, self._act.hold)()
         self._spawn(self._call(mavlink2.MAV_CMD_DO_SET_MODE, call))
+
+    def takeoff(self, height_m: float) -> None:
+        async def go():
+            await self._act.set_takeoff_altitude(float(height_m))
+            await self._act.takeoff()
+
+        self._spawn(self._call(mavlink2.MAV_CMD_NAV_TAKEOFF, go()))
 
     def request_param(self, name: str) -> None:
         async def get():
             try:
-                self.events.put(ParamValue(name, float(await self._param.get_param_float(name))))
+                try:
+                    value = float(await self._param.get_param_float(name))
+                except Exception:  # an integer parameter: MAVSDK checks the type
+                    value = float(await self._param.get_param_int(name))
+                self.events.put(ParamValue(name, value))
             except Exception as exc:
                 self.events.put(StatusText(f"MAVSDK: param {name}: {exc}"))
 
         self._spawn(get())
+
+    def set_param(self, name: str, value: float) -> None:
+        async def put():
+            try:
+                if float(value).is_integer():
+                    try:
+                        await self._param.set_param_int(name, int(value))
+                    except Exception:  # a float parameter: MAVSDK checks the type
+                        await self._param.set_param_float(name, float(value))
+                else:
+                    await self._param.set_param_float(name, float(value))
+                self.events.put(ParamValue(name, float(value)))
+            except Exception as exc:
+                self.events.put(StatusText(f"MAVSDK: set param {name}: {exc}"))
+
+        self._spawn(put())
 
     # -- setpoints and the watchdog -----------------------------------------------------
 
@@ -255,25 +352,45 @@ class MavsdkLink(Link):
         roll, pitch, yaw = (math.degrees(v) for v in quaternion_to_euler(np.asarray(q_wxyz)))
         self._setpoint(lambda off: off.set_attitude(Attitude(roll, pitch, yaw, float(thrust))))
 
+    def send_position(
+        self,
+        time_boot_ms: int,
+        position_m: np.ndarray,
+        velocity_m_s: np.ndarray,
+        accel_m_s2: np.ndarray,
+        yaw_rad: float,
+    ) -> None:
+        from mavsdk.asyncio.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
+
+        yaw_deg = math.degrees(float(yaw_rad))
+        p, v, a = ([float(x) for x in vec] for vec in (position_m, velocity_m_s, accel_m_s2))
+        target = (PositionNedYaw(*p, yaw_deg), VelocityNedYaw(*v, yaw_deg), AccelerationNed(*a))
+        self._setpoint(lambda off: off.set_position_velocity_acceleration_ned(*target))
+
     def _setpoint(self, make) -> None:
-        if not self.streaming or self._off is None:
+        if not self.streaming:
             return
-        self._last_setpoint_wall = time.monotonic()
-        off = self._off
+        self._last_call_wall = time.monotonic()
+        self._resending = True
 
         async def send():
-            if self.streaming:
-                try:
-                    await make(off)
-                except Exception as exc:
-                    self.events.put(StatusText(f"MAVSDK: setpoint: {exc}"))
+            if not self.streaming:
+                return
+            if self._off is None:  # paused by a tick: a new plugin resumes the stream
+                from mavsdk.asyncio.plugins.offboard import OffboardAsync
+
+                self._off = OffboardAsync(self._system)
+            try:
+                await make(self._off)
+            except Exception as exc:
+                self.events.put(StatusText(f"MAVSDK: setpoint: {exc}"))
 
         self._spawn(send())
 
     async def _watchdog(self) -> None:
         while True:
             await asyncio.sleep(0.02)
-            last = self._last_setpoint_wall
+            last = self._last_call_wall
             limit = max(MIN_WATCHDOG_S, self.watchdog_periods * self._frame_period_s)
             if self.streaming and last is not None and time.monotonic() - last > limit:
                 self.watchdog_fired = True
@@ -282,17 +399,33 @@ class MavsdkLink(Link):
                 )
                 self._stop_offboard()
 
-    def _stop_offboard(self) -> None:
-        """End MAVSDK's 20 Hz resend of the last setpoint (destroying the plugin stops it)."""
-        self.streaming = False
+    def _pause_resend(self) -> None:
+        """End MAVSDK's resend of the last setpoint without ending the stream: the next
+        setpoint makes a new offboard plugin (destroying one is what stops its resend)."""
+        self._resending = False
         if self._off is not None:
             self._off.destroy()
+            self._off = None
+
+    def _stop_offboard(self) -> None:
+        """End MAVSDK's 20 Hz resend of the last setpoint for good."""
+        self.streaming = False
+        self._pause_resend()
 
     def tick(self, time_boot_ms: int) -> None:
-        """No lockstep through MAVSDK (it stamps setpoints with its own clock)."""
+        """A frame the session answers with no setpoint: no lockstep through MAVSDK (it
+        stamps setpoints with its own clock), but MAVSDK must not go on re-sending the last
+        setpoint either (ArduPilot's GUIDED would leave its own take-off for it)."""
+        self._last_call_wall = time.monotonic()
+        if self._resending:
+            self._resending = False
+            self.loop.call_soon_threadsafe(self._pause_resend)
 
     def heartbeat(self) -> None:
         """MAVSDK sends the companion's HEARTBEAT itself."""
+
+    def signing_status(self) -> str:
+        return "unavailable: MAVSDK has no MAVLink 2 signing, what this backend sends is unsigned"
 
     def stop_stream(self) -> None:
         self.loop.call_soon_threadsafe(self._stop_offboard)

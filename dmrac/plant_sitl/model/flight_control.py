@@ -26,6 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
+from dmrac.constants import GRAVITY_M_S2
 from dmrac.plant_sitl.model.rigid_body import QUAT, RATES, VEL, quat_multiply
 
 RATE_I_FULL_ERROR_RAD_S = math.radians(400.0)  # PX4: the rate integrator fades out beyond this
@@ -110,7 +111,7 @@ def position_control(c, g, x, accel_ned, landed):
             a_v = 0.0
         acc[i] = a_v + (c.acc_ff[i] if _finite(c.acc_ff[i]) else 0.0)
     # acceleration -> thrust vector (PX4 _accelerationControl)
-    gravity = 9.80665
+    gravity = GRAVITY_M_S2
     bn = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + gravity * gravity)
     bx, by, bz = _limit_tilt(-acc[0] / bn, -acc[1] / bn, gravity / bn, g.tilt_max_rad)
     collective = (acc[2] * g.thr_hover / gravity - g.thr_hover) / bz

@@ -18,6 +18,7 @@ PHYS_DTYPE = np.dtype(
         ("rotor_pos_m", "f8", (4, 3)),  # rotor hubs relative to the TRUE CG, FRD
         ("rotor_dir", "f8", (4,)),  # +1 ccw seen from above
         ("k_f", "f8"),  # N / (rad/s)^2
+        ("rotor_eff", "f8", (4,)),  # per rotor: fraction of k_f (and of its drag torque)
         ("moment_constant_m", "f8"),  # k_m / k_f
         ("w_idle_rad_s", "f8"),
         ("w_max_rad_s", "f8"),

@@ -85,13 +85,14 @@ def rotor_speed_rate(w, w_cmd, tau_up, tau_down):
 def rotor_wrench(w, phys):
     """Sum of rotor thrust forces and moments about the CG (body FRD).
 
-    Returns (Fx, Fy, Fz, Mx, My, Mz): thrust -k_f w^2 e_z at each hub, moment r x F plus the
-    reaction (drag) torque dir * moment_constant * T about body z.
+    Returns (Fx, Fy, Fz, Mx, My, Mz): thrust -eff_i k_f w^2 e_z at each hub (``rotor_eff``:
+    the TRUE rotor's fraction of NOMINAL), moment r x F plus the reaction (drag) torque
+    dir * moment_constant * T about body z.
     """
     fz = 0.0
     mx = my = mz = 0.0
     for i in range(4):
-        t = phys.k_f * w[i] * w[i]
+        t = phys.k_f * phys.rotor_eff[i] * w[i] * w[i]
         rx, ry = phys.rotor_pos_m[i, 0], phys.rotor_pos_m[i, 1]
         fz -= t
         # r x (0, 0, -t) = (-ry t, rx t, 0)

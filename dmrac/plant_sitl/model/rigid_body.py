@@ -23,6 +23,8 @@ import math
 
 from numba import njit
 
+from dmrac.rotations import quaternion_to_euler
+
 # Indices of the 13 rigid-body states inside the vehicle state vector.
 POS = 0  # p_n, p_e, p_d
 VEL = 3  # v_n, v_e, v_d
@@ -77,14 +79,8 @@ def quat_normalize(q):
         q[i] /= n
 
 
-@njit(cache=True, error_model="numpy")
-def quat_to_euler(q):
-    """(roll, pitch, yaw) [rad], ZYX convention as PX4's Eulerf."""
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
+#: (roll, pitch, yaw) [rad] of q, ZYX as PX4's Eulerf: the shared conversion, compiled
+quat_to_euler = njit(cache=True, error_model="numpy")(quaternion_to_euler)
 
 
 @njit(cache=True, error_model="numpy")

@@ -17,6 +17,7 @@ import numpy as np
 
 from dmrac.plant_sitl.model.params import NoiseConfig
 from dmrac.plant_sitl.model.truth import TrueState
+from dmrac.rotations import quaternion_to_rotation
 
 # Typical mid-latitude geomagnetic field (NED) [gauss], e.g. central Europe (WMM 2020).
 MAG_FIELD_NED_GAUSS = np.array([0.21, 0.015, 0.43])
@@ -24,17 +25,6 @@ ISA_P0_HPA = 1013.25
 ISA_T0_K = 288.15
 ISA_LAPSE_K_M = 0.0065
 ISA_EXPONENT = 5.25588  # g M / (R L)
-
-
-def _rotation_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def pressure_hpa(altitude_amsl_m: float) -> float:
@@ -90,7 +80,7 @@ class Sensors:
         n, rng = self._noise, self._rng_imu
         accel = state.specific_force_body_m_s2 + rng.normal(0.0, n.accel_m_s2, 3)
         gyro = state.omega_body_rad_s + rng.normal(0.0, n.gyro_rad_s, 3)
-        mag = _rotation_matrix(state.q_wxyz).T @ MAG_FIELD_NED_GAUSS + rng.normal(
+        mag = quaternion_to_rotation(state.q_wxyz).T @ MAG_FIELD_NED_GAUSS + rng.normal(
             0.0, n.mag_gauss, 3
         )
         alt = self._home_alt_m - float(state.position_ned_m[2]) + rng.normal(0.0, n.baro_alt_m)

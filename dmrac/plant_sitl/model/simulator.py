@@ -9,11 +9,13 @@ at construction: the same seed, config and call sequence give bit-identical resu
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 from numba import njit
 
+from dmrac.constants import GRAVITY_M_S2
 from dmrac.errors import ConfigError
 from dmrac.plant_sitl.model.dynamics import MOTORS, N_STATE, physics_step
 from dmrac.plant_sitl.model.flight_control import (
@@ -33,7 +35,7 @@ from dmrac.plant_sitl.model.layout import (
     PHYS_DTYPE,
 )
 from dmrac.plant_sitl.model.motors import MIX_QUAD_X, mix_quad_x, speed_commands
-from dmrac.plant_sitl.model.params import GRAVITY_M_S2, GainsConfig, ModelConfig
+from dmrac.plant_sitl.model.params import GainsConfig, ModelConfig
 from dmrac.plant_sitl.model.rigid_body import POS, QUAT, RATES, VEL, quat_to_euler
 from dmrac.plant_sitl.model.targets import AttitudeTarget, PositionTarget
 from dmrac.plant_sitl.model.truth import TRUTH_COLUMNS, TrueState
@@ -131,6 +133,7 @@ def _phys_record(cfg: ModelConfig, out) -> None:
     out["rotor_pos_m"] = np.array(v.rotor_positions_m) - np.array(tr.cg_offset_m)
     out["rotor_dir"] = v.rotor_directions
     out["k_f"] = v.motor_constant_n_per_rad2_s2 * tr.thrust_coeff_scale
+    out["rotor_eff"] = tr.rotor_effectiveness
     out["moment_constant_m"] = v.moment_constant_m
     out["w_idle_rad_s"] = v.idle_rot_velocity_rad_s
     out["w_max_rad_s"] = v.max_rot_velocity_rad_s
@@ -160,7 +163,7 @@ def _phys_record(cfg: ModelConfig, out) -> None:
 def _param_table() -> dict[str, tuple[str, str, int | None]]:
     """Live parameter name -> (config section, key, vector index or None)."""
     table: dict[str, tuple[str, str, int | None]] = {
-        name.upper(): ("gains", name, None) for name in GainsConfig.__dataclass_fields__
+        f.name.upper(): ("gains", f.name, None) for f in dataclasses.fields(GainsConfig)
     }
     table.update(
         {
@@ -176,6 +179,7 @@ def _param_table() -> dict[str, tuple[str, str, int | None]]:
             "SIM_COP_Y": ("true", "cop_offset_m", 1),
             "SIM_COP_Z": ("true", "cop_offset_m", 2),
             "SIM_THRUST_SCL": ("true", "thrust_coeff_scale", None),
+            **{f"SIM_MOT{i + 1}_EFF": ("true", "rotor_effectiveness", i) for i in range(4)},
             "SIM_MOT_TAU": ("true", "motor_time_constant_s", None),
             "SIM_DRAG_SCL": ("true", "drag_scale", None),
             "SIM_WIND_SPD": ("wind", "mean_speed_m_s", None),

@@ -1,10 +1,18 @@
-"""Rotations: quaternions [w, x, y, z] body-to-world, ZYX Euler (roll phi, pitch theta,
-yaw psi) [rad], rotation matrices R (body FRD -> world NED), Euler-rate kinematics.
+"""Rotations: the one home of attitude conversions for the plant, the companion and the tools.
 
-  R(phi, theta, psi) = R_z(psi) R_y(theta) R_x(phi)
-  eta_dot = T(phi, theta) omega,  eta = (phi, theta, psi), omega = body rates (p, q, r)
+Legend (every function here uses these conventions):
+    world frame   NED: x north, y east, z down
+    body frame    FRD: x forward, y right, z down
+    q             unit quaternion [w, x, y, z] (Hamilton, scalar first), body -> world
+    R             3 x 3 rotation matrix body -> world: v_world = R v_body
+    eta           ZYX Euler angles (roll phi, pitch theta, yaw psi) [rad], PX4's Eulerf:
+                  R(phi, theta, psi) = R_z(psi) R_y(theta) R_x(phi)
+    omega         body rates (p, q, r) [rad/s], FRD
+    eta_dot = T(phi, theta) omega   (Euler-rate kinematics, singular at theta = +-90 deg)
 
-Pure math.
+Pure math: no I/O, no state. :func:`quaternion_to_euler` uses scalar arithmetic and indexing
+only, so the plant compiles this same function into its numba physics step
+(``dmrac.plant_sitl.model.rigid_body.quat_to_euler``).
 """
 
 from __future__ import annotations
@@ -15,13 +23,14 @@ import numpy as np
 
 
 def wrap_pi(angle: float | np.ndarray):
-    """Angle(s) wrapped to [-pi, pi)."""
+    """Angle(s) [rad] wrapped to [-pi, pi)."""
     if isinstance(angle, float):  # the same IEEE arithmetic as numpy's, without its overhead
         return (angle + math.pi) % (2 * math.pi) - math.pi
     return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 def euler_to_rotation(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R(phi, theta, psi), body -> world."""
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
@@ -67,15 +76,17 @@ def euler_rate_jacobian(phi: float, theta: float, omega: np.ndarray) -> np.ndarr
     return J
 
 
-def quaternion_to_euler(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([phi, theta, psi])
+def quaternion_to_euler(q) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a unit quaternion; pitch clipped into asin's domain."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return phi, theta, psi
 
 
 def euler_to_quaternion(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Unit quaternion of R(phi, theta, psi)."""
     cf, sf = math.cos(phi / 2), math.sin(phi / 2)
     ct, st = math.cos(theta / 2), math.sin(theta / 2)
     cp, sp = math.cos(psi / 2), math.sin(psi / 2)
@@ -89,8 +100,20 @@ def euler_to_quaternion(phi: float, theta: float, psi: float) -> np.ndarray:
     )
 
 
+def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
+    """R(q), body -> world, of a unit quaternion."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (body-to-world) -> unit quaternion [w, x, y, z], w >= 0."""
+    """Rotation matrix (body -> world) -> unit quaternion [w, x, y, z], w >= 0."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -109,12 +132,12 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_to_euler(R: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles (roll, pitch, yaw) [rad] of a body-to-world rotation."""
+    """ZYX Euler angles (roll, pitch, yaw) [rad] of a body -> world rotation."""
     pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
     return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
 
 
 def attitude_error_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    """Angle [rad] of the rotation between two attitudes (0..pi)."""
+    """Angle [rad] of the rotation between two attitudes (0..pi); either sign of q."""
     dot = abs(float(np.dot(q_a, q_b)) / (np.linalg.norm(q_a) * np.linalg.norm(q_b)))
     return 2.0 * math.acos(min(1.0, dot))

@@ -1,0 +1,90 @@
+"""Loopback UDP ports for the processes this project starts (demo, experiment, bench, the
+test harness), and leases on them across processes.
+
+``free_udp_port()`` asks the OS for a port that is free now; it may be taken by another
+process before it is bound again, and callers that cannot tolerate that retry (see
+:func:`dmrac.experiment.flight._start_plant`). A port handed to a client that binds it later
+(the plant sends to it, the client listens on it, as with PX4 SITL's 14540) can be picked
+twice in that interval by another test process: ``lease_udp_port()`` also takes an exclusive
+lock on a file named after the port, held until ``release()``, so that two harnesses on one
+machine (pytest-xdist workers, parallel CI jobs) never share one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import socket
+import tempfile
+from pathlib import Path
+
+LOOPBACK = "127.0.0.1"
+LEASE_ATTEMPTS = 64  # ports tried before giving up (each is taken only by a racing lease)
+#: the receive buffer [bytes] of every MAVLink UDP socket the project opens (the kernel may
+#: cap it at net.core.rmem_max). Its default, ~200 KiB, holds ~160 datagrams on loopback: a
+#: reader busy for a second, or a 10 k/s flood, pushes the autopilot's answers out of it.
+UDP_RECEIVE_BUFFER_B = 1 << 20
+
+
+def enlarge_receive_buffer(sock: socket.socket) -> None:
+    """Give ``sock`` the project's UDP receive buffer (:data:`UDP_RECEIVE_BUFFER_B`)."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_B)
+
+
+def free_udp_port(host: str = LOOPBACK) -> int:
+    """A UDP port on ``host`` that is free now (the OS picks it: bind to port 0)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+def _lease_dir() -> Path:
+    folder = Path(tempfile.gettempdir()) / f"dmrac-udp-leases-{os.getuid()}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    return folder
+
+
+class PortLease:
+    """A UDP port this process holds against other leases until :meth:`release`."""
+
+    def __init__(self, port: int, fd: int, path: Path):
+        self.port = port
+        self._fd: int | None = fd
+        self._path = path
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        with contextlib.suppress(FileNotFoundError):
+            self._path.unlink()
+        os.close(self._fd)  # closing drops the lock
+        self._fd = None
+
+    def __enter__(self) -> PortLease:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def lease_udp_port(host: str = LOOPBACK) -> PortLease:
+    """A free UDP port that no other lease on this machine holds (see the module docstring)."""
+    folder = _lease_dir()
+    for _ in range(LEASE_ATTEMPTS):
+        port = free_udp_port(host)
+        path = folder / f"{port}.lock"
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        try:
+            same_file = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:  # its holder released (and removed) it meanwhile
+            same_file = False
+        if same_file:
+            return PortLease(port, fd, path)
+        os.close(fd)
+    raise RuntimeError(f"no UDP port could be leased on {host} in {LEASE_ATTEMPTS} attempts")

@@ -1,0 +1,100 @@
+"""The companion's flights against the real autopilot builds: docs/results.md, "Real autopilots".
+
+    .venv/bin/python scripts/real_flights.py OUT_DIR [--families px4,ardupilot]
+        [--backends pymavlink,mavsdk] [--controllers baseline,dmrac_position]
+
+For each autopilot found (``dmrac autopilot list``) one fresh instance flies every backend x
+controller in turn (``dmrac fly --trajectory circle``, the default 2 m circle), each flight a
+subprocess of its own; the table printed (markdown) is each flight's outcome and the RMS
+position error from summary.json, which on a real autopilot is measured against the
+autopilot's own estimate (there is no truth on the wire). Every flight's run directory
+stays under OUT_DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from dmrac.net import free_udp_port
+from dmrac.realsitl.builds import find_ardupilot, find_px4
+from dmrac.realsitl.launch import start_ardupilot, start_px4
+
+#: wall seconds an instance gets after start before the first flight (the session then waits
+#: for the arming checks itself)
+SETTLE_S = 2.0
+
+
+def fly(out: Path, port: int, backend: str, controller: str) -> dict:
+    run_dir = out / f"{backend}-{controller}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "dmrac",
+        "fly",
+        "--connect",
+        f"udpin://127.0.0.1:{port}",
+        "--backend",
+        backend,
+        "--controller",
+        controller,
+        "--trajectory",
+        "circle",
+        "--out",
+        str(run_dir),
+    ]
+    started = time.monotonic()
+    rc = subprocess.call(cmd, stdout=subprocess.DEVNULL)
+    wall_s = time.monotonic() - started
+    summaries = sorted(run_dir.glob("**/summary.json"))
+    summary = json.loads(summaries[-1].read_text()) if summaries else {}
+    return {
+        "rc": rc,
+        "wall_s": wall_s,
+        "outcome": summary.get("outcome", "no record"),
+        "rms_m": summary.get("rms_position_error_m", float("nan")),
+        "max_m": summary.get("max_position_error_m", float("nan")),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--families", default="px4,ardupilot")
+    parser.add_argument("--backends", default="pymavlink,mavsdk")
+    parser.add_argument("--controllers", default="baseline,dmrac_position")
+    args = parser.parse_args()
+    finders = {"px4": (find_px4, start_px4), "ardupilot": (find_ardupilot, start_ardupilot)}
+    rows = []
+    for family in args.families.split(","):
+        find, start = finders[family]
+        if find() is None:
+            print(f"{family}: NOT RUN (no build; dmrac autopilot build {family} SOURCE)")
+            continue
+        port = free_udp_port()
+        autopilot = start(args.out / family / "autopilot", companion_port=port)
+        try:
+            time.sleep(SETTLE_S)
+            for backend in args.backends.split(","):
+                for controller in args.controllers.split(","):
+                    got = fly(args.out / family, port, backend, controller)
+                    rows.append((family, backend, controller, got))
+                    print(family, backend, controller, got, flush=True)
+        finally:
+            autopilot.stop()
+    print("\n| autopilot | backend | controller | outcome | RMS [m] | max [m] | wall [s] |")
+    print("|---|---|---|---|---|---|---|")
+    for family, backend, controller, got in rows:
+        print(
+            f"| {family} | {backend} | {controller} | {got['outcome']} | {got['rms_m']:.3f} "
+            f"| {got['max_m']:.3f} | {got['wall_s']:.0f} |"
+        )
+    return 0 if all(g["outcome"] == "completed" for *_, g in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

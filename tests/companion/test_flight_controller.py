@@ -1,0 +1,117 @@
+"""What the flight controller tells its callers about the inner loop and the core."""
+
+from __future__ import annotations
+
+import pytest
+
+from dmrac.adaptive.controllers import BaselineController, DMRACController
+from dmrac.companion.config import CompanionConfig
+from dmrac.companion.inner_loop import FlightController
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("configuration", ["attitude", "position"])
+@pytest.mark.parametrize(
+    ("name", "core"), [("pid", "baseline"), ("gpmrac", "gpmrac"), ("dmrac", "dmrac")]
+)
+def test_accessors_name_the_configuration_the_core_and_dmrac(
+    configuration: str, name: str, core: str
+) -> None:
+    cfg = CompanionConfig().with_values(
+        controller__name=name,
+        controller__configuration=configuration,
+        adaptive__trainer={"lockstep": False},
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    try:
+        assert controller.configuration == configuration
+        assert controller.target is None  # no step yet
+        assert isinstance(controller.core, BaselineController) and controller.core.name == core
+        if core == "dmrac":
+            assert isinstance(controller.dmrac, DMRACController)
+            assert controller.dmrac is controller.core
+        else:
+            assert controller.dmrac is None
+    finally:
+        controller.close()
+
+
+def _nav(position, t_s=0.0):
+    import numpy as np
+
+    from dmrac.companion.estimator import NavState
+
+    z3 = np.zeros(3)
+    return NavState(
+        t_s, np.array(position, float), z3, z3, np.array([1.0, 0, 0, 0]), z3, z3, z3, z3
+    )
+
+
+def _ref(position=(0.0, 0.0, -2.0)):
+    import numpy as np
+
+    from dmrac.companion.trajectories import Reference
+
+    return Reference(np.array(position), np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.1, 0.0]), 0.3)
+
+
+@pytest.mark.timeout(60)
+def test_pid_integrates_in_the_position_configuration_and_only_pid():
+    import numpy as np
+
+    integrals = {}
+    for name in ("pid", "baseline"):
+        cfg = CompanionConfig().with_values(
+            controller__name=name, controller__configuration="position"
+        )
+        controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+        controller.reset(_nav([0.0, 0.0, -2.0]), _ref())
+        for i in range(40):  # 0.2 m below and behind the reference for 2 s at 20 Hz
+            controller.step(_nav([-0.2, 0.0, -1.8], 0.05 * i), _ref(), 0.05)
+        integrals[name] = controller.integral
+        controller.close()
+    assert integrals["baseline"] is None
+    # k_i * 0.2 m * 2 s = 0.16 m/s^2 forward and up (NED: -z), within its bound
+    np.testing.assert_allclose(integrals["pid"], [0.16, 0.0, -0.16], rtol=0.06)
+
+
+@pytest.mark.timeout(60)
+def test_the_autopilot_controller_sends_the_reference_as_a_position_setpoint():
+    import numpy as np
+
+    from dmrac.companion.inner_loop import AttitudeCommand, PositionCommand
+    from dmrac.errors import ConfigError
+
+    cfg = CompanionConfig().with_values(
+        controller__name="autopilot", controller__configuration="position"
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    assert controller.core is None and controller.dmrac is None and controller.integral is None
+    ref = _ref()
+    cmd = controller.step(_nav([1.0, 1.0, -1.0]), ref, 0.05)
+    assert isinstance(cmd, PositionCommand)
+    np.testing.assert_array_equal(cmd.position_m, ref.position_m)
+    np.testing.assert_array_equal(cmd.velocity_m_s, ref.velocity_m_s)
+    np.testing.assert_array_equal(cmd.accel_m_s2, ref.accel_m_s2)
+    assert cmd.yaw_rad == ref.yaw_rad
+    assert isinstance(controller.idle_command(), AttitudeCommand)  # on the ground: level, idle
+    with pytest.raises(ConfigError, match="position"):
+        CompanionConfig().with_values(controller__name="autopilot")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("configuration", ["attitude", "position"])
+def test_a_frozen_integrator_keeps_its_value_through_the_climbs_reset(configuration):
+    import numpy as np
+
+    cfg = CompanionConfig().with_values(
+        controller__name="pid",
+        controller__configuration=configuration,
+        outer_loop__k_i=0.0,  # frozen: nothing integrates, the loaded value flies
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    controller.integral[:] = [0.1, -0.2, -1.5]
+    controller.reset(_nav([0.0, 0.0, -2.0]), _ref())
+    controller.step(_nav([-0.2, 0.0, -1.8]), _ref(), 0.05)
+    np.testing.assert_array_equal(controller.integral, [0.1, -0.2, -1.5])
+    controller.close()

@@ -1,0 +1,98 @@
+"""Real clients against each target: MAVSDK's canonical offboard flow, and the companion
+(``dmrac fly``'s runner) flying a short hover over each backend."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from dmrac.companion.config import CompanionConfig
+from dmrac.companion.runner import fly
+from tests.conformance import scenarios as sc
+
+pytestmark = pytest.mark.timeout(400)
+
+TAKEOFF_M = 2.5
+AIRBORNE_M = 2.0
+HOLD_S = 3.0
+#: RMS position error [m] within which the companion's hover counts as held
+HOVER_BOUND_M = 1.0
+
+
+async def _first(gen, condition=lambda v: True, timeout=30.0):
+    async def scan():
+        async for value in gen:
+            if condition(value):
+                return value
+
+    return await asyncio.wait_for(scan(), timeout)
+
+
+async def _mavsdk_flow(url: str) -> list[str]:
+    """Connect, arm, take off, set a position setpoint then start offboard at once, hold,
+    stop, land; returns the steps done (an exception names the one that failed)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    done = []
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(url)
+        system = await sdk.first_autopilot(timeout_s=20.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        await _first(tel.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok)
+        done.append("healthy")
+        await act.set_takeoff_altitude(TAKEOFF_M)
+        await act.arm()
+        done.append("armed")
+        await act.takeoff()
+        await _first(
+            tel.subscribe_position_velocity_ned(), lambda pv: -pv.position.down_m > AIRBORNE_M
+        )
+        done.append("airborne")
+        pv = await _first(tel.subscribe_position_velocity_ned())
+        p = pv.position
+        await off.set_position_ned(PositionNedYaw(p.north_m, p.east_m, p.down_m, 0.0))
+        await off.start()  # at once: one fresh setpoint is what PX4 needs
+        done.append("offboard")
+        await asyncio.sleep(HOLD_S)
+        assert await off.is_active()
+        await off.stop()
+        await act.land()
+        await _first(tel.subscribe_armed(), lambda armed: not armed, timeout=90.0)
+        done.append("landed")
+    return done
+
+
+@pytest.mark.family("px4")  # MAVSDK 4.1 takes off on ArduPilot only in GUIDED, see below
+def test_mavsdk_set_then_start(target, client):
+    sc.ensure_disarmed(client, target.family)
+    client.close()  # MAVSDK takes the port
+    steps = asyncio.run(asyncio.wait_for(_mavsdk_flow(target.url), 240.0))
+    assert steps == ["healthy", "armed", "airborne", "offboard", "landed"]
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_the_companion_flies_a_hover(target, client, backend, tmp_path):
+    sc.ensure_disarmed(client, target.family)
+    client.close()  # the companion takes the port
+    cfg = CompanionConfig().with_values(
+        link__url=target.url,
+        link__backend=backend,
+        trajectory__name="hover",
+        trajectory__duration_s=5.0,
+        controller__name="baseline",
+        record__out_dir=str(tmp_path),
+        record__plots=False,
+    )
+    record = fly(cfg, scenario=target.name)
+    s = record.summary
+    assert s["outcome"] == "completed", record.result.events[-8:]
+    assert s["autopilot"] == target.family
+    # a hover held, not a figure of merit: real time on a shared 2-core machine (0.2-0.3 m
+    # quiet, 0.7 m seen at a load of 9); the tracking figures are docs/results.md's
+    assert s["rms_position_error_m"] < HOVER_BOUND_M
