@@ -1,8 +1,11 @@
 """Loopback UDP ports for the processes this project starts (demo, experiment, bench, the
 test harness), and leases on them across processes.
 
-``free_udp_port()`` asks the OS for a port that is free now; it may be taken by another
-process before it is bound again, and callers that cannot tolerate that retry (see
+``free_udp_port()`` picks a port that is free now, below the kernel's ephemeral range: a
+socket that sends before it binds (every ``udpout`` client) is bound by the kernel to a
+port of that range, so it can never take a port handed out here between the pick and its
+bind, and then silently receive the stream meant for someone else. Another process that
+picks the same port meanwhile still can; callers that cannot tolerate that retry (see
 :func:`dmrac.experiment.flight._start_plant`). A port handed to a client that binds it later
 (the plant sends to it, the client listens on it, as with PX4 SITL's 14540) can be picked
 twice in that interval by another test process: ``lease_udp_port()`` also takes an exclusive
@@ -15,12 +18,18 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import secrets
 import socket
 import tempfile
 from pathlib import Path
 
 LOOPBACK = "127.0.0.1"
 LEASE_ATTEMPTS = 64  # ports tried before giving up (each is taken only by a racing lease)
+#: the lowest port handed out; the highest is just below the kernel's ephemeral range
+HANDOUT_PORT_MIN = 20000
+#: the ephemeral range's start where the kernel does not say (IANA's, as on macOS / Windows)
+IANA_EPHEMERAL_MIN = 49152
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
 #: the receive buffer [bytes] of every MAVLink UDP socket the project opens (the kernel may
 #: cap it at net.core.rmem_max). Its default, ~200 KiB, holds ~160 datagrams on loopback: a
 #: reader busy for a second, or a 10 k/s flood, pushes the autopilot's answers out of it.
@@ -32,8 +41,26 @@ def enlarge_receive_buffer(sock: socket.socket) -> None:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_B)
 
 
+def ephemeral_port_min() -> int:
+    """The first port of the range the kernel binds unbound sockets to."""
+    try:
+        return int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return IANA_EPHEMERAL_MIN
+
+
 def free_udp_port(host: str = LOOPBACK) -> int:
-    """A UDP port on ``host`` that is free now (the OS picks it: bind to port 0)."""
+    """A UDP port on ``host`` that is free now, outside the kernel's ephemeral range (see
+    the module docstring); where that range leaves no room below it, one the OS picks."""
+    top = ephemeral_port_min()
+    for _ in range(LEASE_ATTEMPTS if top > HANDOUT_PORT_MIN else 0):
+        port = HANDOUT_PORT_MIN + secrets.randbelow(top - HANDOUT_PORT_MIN)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind((host, 0))
         return sock.getsockname()[1]

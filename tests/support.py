@@ -110,6 +110,10 @@ class Client:
         )
         if serial is None:  # a reader busy elsewhere for a second must not lose answers
             enlarge_receive_buffer(self.conn.port)
+        if serial is None and not listen:
+            # only the plant's datagrams: another test's plant that streams to a port the
+            # kernel gave this socket must not feed it frames and telemetry
+            self.conn.port.connect((LOOPBACK, port))
         self.mav = self.conn.mav
         self.by_type: dict[str, list] = defaultdict(list)
         self.frame = None  # latest ATTITUDE_QUATERNION
