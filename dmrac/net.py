@@ -1,16 +1,19 @@
 """Loopback UDP ports for the processes this project starts (demo, experiment, bench, the
 test harness), and leases on them across processes.
 
-``free_udp_port()`` picks a port that is free now, below the kernel's ephemeral range: a
-socket that sends before it binds (every ``udpout`` client) is bound by the kernel to a
-port of that range, so it can never take a port handed out here between the pick and its
-bind, and then silently receive the stream meant for someone else. Another process that
-picks the same port meanwhile still can; callers that cannot tolerate that retry (see
-:func:`dmrac.experiment.flight._start_plant`). A port handed to a client that binds it later
-(the plant sends to it, the client listens on it, as with PX4 SITL's 14540) can be picked
-twice in that interval by another test process: ``lease_udp_port()`` also takes an exclusive
-lock on a file named after the port, held until ``release()``, so that two harnesses on one
-machine (pytest-xdist workers, parallel CI jobs) never share one.
+``free_udp_port()`` picks a port that is free now and hands it to a caller that binds it,
+or sends to it, some time later. Two things could take it in between and silently mix two
+streams, and neither can:
+- a socket that sends before it binds (every ``udpout`` client) is bound by the kernel to a
+  port of its ephemeral range; ports are handed out below that range;
+- another process of this project picking the same port: a port handed out is not handed
+  out again on this machine for :data:`HANDOUT_QUARANTINE_S` (a marker file, shared by all
+  processes of the user), nor while a lease holds it.
+Anything else on the machine can still take it; callers that cannot tolerate that retry (see
+:func:`dmrac.experiment.flight._start_plant`). ``lease_udp_port()`` holds a port for as
+long as a harness needs it (an exclusive lock on a file named after it, until
+``release()``), so that two harnesses on one machine (pytest-xdist workers, parallel CI
+jobs) never share one.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import os
 import secrets
 import socket
 import tempfile
+import time
 from pathlib import Path
 
 LOOPBACK = "127.0.0.1"
@@ -30,6 +34,9 @@ HANDOUT_PORT_MIN = 20000
 #: the ephemeral range's start where the kernel does not say (IANA's, as on macOS / Windows)
 IANA_EPHEMERAL_MIN = 49152
 EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+#: how long [s] a port handed out is not handed out again (longer than any caller takes to
+#: bind it: a MAVSDK server or MAVProxy starting on a loaded machine)
+HANDOUT_QUARANTINE_S = 300.0
 #: the receive buffer [bytes] of every MAVLink UDP socket the project opens (the kernel may
 #: cap it at net.core.rmem_max). Its default, ~200 KiB, holds ~160 datagrams on loopback: a
 #: reader busy for a second, or a 10 k/s flood, pushes the autopilot's answers out of it.
@@ -50,20 +57,42 @@ def ephemeral_port_min() -> int:
 
 
 def free_udp_port(host: str = LOOPBACK) -> int:
-    """A UDP port on ``host`` that is free now, outside the kernel's ephemeral range (see
-    the module docstring); where that range leaves no room below it, one the OS picks."""
+    """A UDP port on ``host`` that is free now, outside the kernel's ephemeral range and not
+    handed out or leased recently by this project (see the module docstring); where that
+    range leaves no room below it, one the OS picks."""
     top = ephemeral_port_min()
     for _ in range(LEASE_ATTEMPTS if top > HANDOUT_PORT_MIN else 0):
         port = HANDOUT_PORT_MIN + secrets.randbelow(top - HANDOUT_PORT_MIN)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            try:
-                sock.bind((host, port))
-            except OSError:
-                continue
-            return port
+        if _recently_handed_out(port) or not _bindable(host, port):
+            continue
+        _handed_out_marker(port).touch()
+        return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind((host, 0))
         return sock.getsockname()[1]
+
+
+def _bindable(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+        return True
+
+
+def _handed_out_marker(port: int) -> Path:
+    return _lease_dir() / f"{port}.handed"
+
+
+def _recently_handed_out(port: int) -> bool:
+    if (_lease_dir() / f"{port}.lock").exists():
+        return True
+    try:
+        age_s = time.time() - _handed_out_marker(port).stat().st_mtime
+    except FileNotFoundError:
+        return False
+    return age_s < HANDOUT_QUARANTINE_S
 
 
 def _lease_dir() -> Path:

@@ -28,6 +28,13 @@ def test_free_ports_lie_below_the_ephemeral_range_and_are_bindable():
         sock.bind((LOOPBACK, port))
 
 
+def test_a_port_handed_out_is_not_handed_out_again_nor_a_leased_one():
+    # 200 random picks among ~13 k ports would repeat one 4 times in 5 without the quarantine
+    with lease_udp_port() as lease:
+        picks = [free_udp_port() for _ in range(PICKS)]
+        assert len(set(picks)) == PICKS and lease.port not in picks
+
+
 def test_an_autobound_socket_never_gets_a_handed_out_port():
     top = ephemeral_port_min()
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(PICKS)]

@@ -52,10 +52,12 @@ def test_follow_up_runs_start_when_their_run_is_done_and_come_back_like_the_othe
         executor.close()
     done = [outcome for _, outcome in results]
     assert sorted(done) == ["a0", "a1", "a2", "b0", "b1"]
-    assert started == [s for s in done if not s.endswith("0")]  # each after its predecessor
+    # every follow-up ran, each chain in order (a1 and b1 run at once: either may end first)
+    assert sorted(started) == sorted(s for s in done if not s.endswith("0"))
     for chain in "ab":
         mine = [s for s in done if s.startswith(chain)]
         assert mine == sorted(mine)
+        assert [s for s in started if s.startswith(chain)] == mine[1:]
 
 
 def _args(**over) -> argparse.Namespace:
