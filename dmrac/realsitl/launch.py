@@ -35,6 +35,8 @@ PX4_GCS_REMOTE = 14550
 PX4_SIH_TRUTH_REMOTE = 19410  # + instance
 PX4_SIH_AIRFRAME = 10040  # sihsim_quadx
 PX4_MAX_INSTANCES = 32
+PX4_LOCK_PREFIX = "/tmp/px4_lock-"  # + instance: PX4's own, fixed path
+INSTANCE_CLAIM_PREFIX = "/tmp/dmrac-px4-instance-"  # + instance + ".lock": this project's
 #: ArduPilot SITL: where its two UDP-client serial ports send
 ARDUPILOT_SERIAL0_PORT = 14550
 ARDUPILOT_SERIAL1_PORT = 14560
@@ -55,6 +57,7 @@ class RunningAutopilot:
     log_path: Path
     ports: dict[str, int] = field(default_factory=dict)  # route name -> host target port
     _log: object = None
+    _claim_fd: int | None = None  # PX4: this launcher's claim on the instance number
 
     def url(self, route: str = "companion") -> str:
         """The URL a client uses to hear ``route`` (it listens where the bridge sends)."""
@@ -82,6 +85,9 @@ class RunningAutopilot:
         self.namespace.close()
         if self._log is not None:
             self._log.close()
+        if self._claim_fd is not None:
+            os.close(self._claim_fd)
+            self._claim_fd = None
 
     def __enter__(self) -> RunningAutopilot:
         return self
@@ -99,15 +105,38 @@ def _routes(pairs: list[tuple[str, int, int]]) -> tuple[list[Route], dict[str, i
     return routes, ports
 
 
+def _px4_server_running(instance: int) -> bool:
+    """PX4's own test of a running server: a POSIX (fcntl) write lock on /tmp/px4_lock-N,
+    which its server takes and keeps (platforms/posix main.cpp). A BSD flock does not see
+    it: the two kinds of lock are independent on Linux."""
+    try:
+        fd = os.open(f"{PX4_LOCK_PREFIX}{instance}", os.O_RDWR)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.lockf(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
 def _px4_instance() -> tuple[int, int]:
-    """A PX4 instance number whose lock file (/tmp/px4_lock-N, PX4's own test of a running
-    server) nobody holds, and the descriptor that holds it for this process until the PX4
-    server takes it over (PX4 takes the same flock; ours is released once it runs)."""
+    """A PX4 instance number that no PX4 server runs and no other launcher of this project
+    holds, and the descriptor of this launcher's claim on it (a flock on a file of its own,
+    held for the instance's life: PX4's lock cannot be held for it, since PX4 must take
+    that one itself)."""
     for instance in range(PX4_MAX_INSTANCES):
-        fd = os.open(f"/tmp/px4_lock-{instance}", os.O_RDWR | os.O_CREAT, 0o666)
+        fd = os.open(f"{INSTANCE_CLAIM_PREFIX}{instance}.lock", os.O_RDWR | os.O_CREAT, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            os.close(fd)
+            continue
+        if _px4_server_running(instance):
             os.close(fd)
             continue
         return instance, fd
@@ -130,7 +159,7 @@ def start_px4(
         raise BuildError("no PX4 SITL build found (scripts/autopilots build px4 SOURCE)")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    instance, lock_fd = _px4_instance()
+    instance, claim_fd = _px4_instance()
     offboard = PX4_OFFBOARD_REMOTE + instance if instance <= 9 else PX4_OFFBOARD_REMOTE_MANY
     routes, ports = _routes(
         [
@@ -151,10 +180,6 @@ def start_px4(
         env["PX4_SIM_SPEED_FACTOR"] = f"{speed_factor:g}"
     for name, value in (params or {}).items():
         env[f"PX4_PARAM_{name}"] = _param_text(value)
-    ns = Namespace()
-    bridge = Bridge(ns, routes)
-    log_path = run_dir / "px4.log"
-    log = log_path.open("w")
     argv = [
         str(build.binary),
         "-d",
@@ -164,16 +189,25 @@ def start_px4(
         str(run_dir / "px4"),
         str(build.etc),
     ]
-    os.close(lock_fd)  # PX4 takes the lock itself; between here and its start nobody picks it
-    process = subprocess.Popen(
-        ns.command(argv),
-        cwd=run_dir,
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
+    log_path = run_dir / "px4.log"
+    try:
+        ns = Namespace()
+        bridge = Bridge(ns, routes)
+        log = log_path.open("w")
+        process = subprocess.Popen(
+            ns.command(argv),
+            cwd=run_dir,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+    except BaseException:
+        os.close(claim_fd)
+        raise
+    return RunningAutopilot(
+        "px4", process, ns, bridge, run_dir, log_path, ports, log, _claim_fd=claim_fd
     )
-    return RunningAutopilot("px4", process, ns, bridge, run_dir, log_path, ports, log)
 
 
 def start_ardupilot(
