@@ -17,7 +17,10 @@ z_k) / 2``) with the command ``u_{k-1}`` that acted over the whole interval, whi
 label second-order accurate in dt. An optional
 first-order filter (time constant ``tau`` [s]) smooths the label on noisy states; it filters
 the whole residual ``x_dot_hat - A x - B u``, not the quotient alone: a filtered derivative
-minus an unfiltered command would read every change of u as uncertainty.
+minus an unfiltered command would read every change of u as uncertainty. The input point z
+goes through the same filter, so that the pair stays one point of Delta: a filtered label
+at the unfiltered z would be Delta's value about ``tau`` earlier, a delay that the learned
+term feeds back (on PX4 SIH, whose loop lags the plant's, it swung at about 1 Hz).
 With an external ``x_dot`` (e.g. the EKF's acceleration) the label is taken at ``x_k, z_k``
 with the command that was acting when it was measured, ``u_{k-1}``.
 """
@@ -48,6 +51,7 @@ class ModelErrorLabeler:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._y_filtered: np.ndarray | None = None
+        self._z_filtered: np.ndarray | None = None
 
     def label(
         self,
@@ -72,9 +76,11 @@ class ModelErrorLabeler:
             z_at = 0.5 * (self._z_prev + z)
         if x_dot is None and self.tau_s > 0.0:
             if self._y_filtered is None:
-                self._y_filtered = y
-            self._y_filtered = self._y_filtered + dt / (self.tau_s + dt) * (y - self._y_filtered)
-            y = self._y_filtered
+                self._y_filtered, self._z_filtered = y, z_at
+            alpha = dt / (self.tau_s + dt)
+            self._y_filtered = self._y_filtered + alpha * (y - self._y_filtered)
+            self._z_filtered = self._z_filtered + alpha * (z_at - self._z_filtered)
+            y, z_at = self._y_filtered, self._z_filtered
         return z_at, y
 
     def record(self, x: np.ndarray, u: np.ndarray, z: np.ndarray | None = None) -> None:

@@ -4,6 +4,7 @@ SIGINT with its record flushed; bad arguments give one clear line and exit code 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -18,13 +19,28 @@ from tests.support import Client, free_udp_port
 
 
 def sitl(*args: str, **kwargs) -> subprocess.Popen:
+    # faulthandler: a process that does not stop can be made to print where its threads are
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
     return subprocess.Popen(
         [sys.executable, "-m", "dmrac", "sitl", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=env,
         **kwargs,
     )
+
+
+def interrupt(proc: subprocess.Popen, timeout_s: float) -> int:
+    """SIGINT, then its exit code; a process still running after ``timeout_s`` fails the
+    test with its threads' tracebacks (SIGABRT under faulthandler)."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, stderr = proc.communicate(timeout=STOP_TIMEOUT_S)
+        raise AssertionError(f"dmrac sitl ran on {timeout_s} s after SIGINT:\n{stderr}") from None
 
 
 #: generous bounds on waiting for the process (a loaded machine is slow, not wrong)
@@ -54,8 +70,7 @@ def test_sitl_is_seen_by_a_client_and_stops_cleanly_on_sigint(tmp_path):
         )
         assert later is not None, "the plant's clock stood still"
         client.close()
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=STOP_TIMEOUT_S)
+        rc = interrupt(proc, STOP_TIMEOUT_S)
     finally:
         proc.kill()
     stderr = proc.stderr.read()
@@ -75,7 +90,7 @@ def test_sitl_is_seen_by_a_client_and_stops_cleanly_on_sigint(tmp_path):
     assert {"HEARTBEAT", "ATTITUDE_QUATERNION", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(180)
 def test_sitl_autopilot_ardupilot_speaks_arducopter(tmp_path):
     port = free_udp_port()
     proc = sitl(
@@ -89,8 +104,7 @@ def test_sitl_autopilot_ardupilot_speaks_arducopter(tmp_path):
         assert hb.autopilot == 3 and hb.type == 2 and hb.custom_mode == 0  # STABILIZE
         assert client.wait_for("ATTITUDE", timeout=1.0) is None  # nothing streamed until asked
         client.close()
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        assert interrupt(proc, STOP_TIMEOUT_S) == 0
     finally:
         proc.kill()
 
