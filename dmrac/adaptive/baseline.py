@@ -57,6 +57,8 @@ class AdaptiveController(Protocol):
         z: np.ndarray | None = None,
     ) -> np.ndarray: ...
 
+    def command_realized(self, u: np.ndarray) -> None: ...
+
     def internals(self) -> dict[str, float]: ...
 
     def close(self) -> None: ...
@@ -180,6 +182,12 @@ class BaselineController:
         Ad, Bd = self._discrete(dt)
         self.x_rm = Ad @ self.x_rm + Bd @ r
         return self.u
+
+    def command_realized(self, u: np.ndarray) -> None:
+        """What this step's u becomes on the way to the plant (a caller's saturation or
+        actuator model), for the model-error labels; without labels nothing."""
+        if self.labeler is not None:
+            self.labeler.realized(u)
 
     def _adapt(self, z: np.ndarray, dt: float) -> np.ndarray | None:
         """Raw nu_ad at z (None on a fault); subclasses also update their estimate here."""

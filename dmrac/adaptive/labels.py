@@ -17,10 +17,7 @@ z_k) / 2``) with the command ``u_{k-1}`` that acted over the whole interval, whi
 label second-order accurate in dt. An optional
 first-order filter (time constant ``tau`` [s]) smooths the label on noisy states; it filters
 the whole residual ``x_dot_hat - A x - B u``, not the quotient alone: a filtered derivative
-minus an unfiltered command would read every change of u as uncertainty. The input point z
-goes through the same filter, so that the pair stays one point of Delta: a filtered label
-at the unfiltered z would be Delta's value about ``tau`` earlier, a delay that the learned
-term feeds back (on PX4 SIH, whose loop lags the plant's, it swung at about 1 Hz).
+minus an unfiltered command would read every change of u as uncertainty.
 With an external ``x_dot`` (e.g. the EKF's acceleration) the label is taken at ``x_k, z_k``
 with the command that was acting when it was measured, ``u_{k-1}``.
 """
@@ -51,7 +48,6 @@ class ModelErrorLabeler:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._y_filtered: np.ndarray | None = None
-        self._z_filtered: np.ndarray | None = None
 
     def label(
         self,
@@ -76,11 +72,9 @@ class ModelErrorLabeler:
             z_at = 0.5 * (self._z_prev + z)
         if x_dot is None and self.tau_s > 0.0:
             if self._y_filtered is None:
-                self._y_filtered, self._z_filtered = y, z_at
-            alpha = dt / (self.tau_s + dt)
-            self._y_filtered = self._y_filtered + alpha * (y - self._y_filtered)
-            self._z_filtered = self._z_filtered + alpha * (z_at - self._z_filtered)
-            y, z_at = self._y_filtered, self._z_filtered
+                self._y_filtered = y
+            self._y_filtered = self._y_filtered + dt / (self.tau_s + dt) * (y - self._y_filtered)
+            y = self._y_filtered
         return z_at, y
 
     def record(self, x: np.ndarray, u: np.ndarray, z: np.ndarray | None = None) -> None:
@@ -88,6 +82,17 @@ class ModelErrorLabeler:
         self._x_prev = np.array(x, dtype=float)
         self._z_prev = None if z is None else np.array(z, dtype=float)
         self._u_prev = np.array(u, dtype=float)
+
+    @property
+    def command(self) -> np.ndarray | None:
+        """The command the next label compares the state with (None before the first)."""
+        return self._u_prev
+
+    def realized(self, u: np.ndarray) -> None:
+        """The command that the last recorded one becomes on the way to the plant (through
+        a saturation or an actuator model): the next label compares the state with it."""
+        if self._u_prev is not None:
+            self._u_prev = np.array(u, dtype=float)
 
 
 @njit(cache=True, error_model="numpy")

@@ -81,7 +81,11 @@ class VehicleConfig(Section):
     ``rate_loop_time_constant_s``: the autopilot's body-rate loop as a first-order lag per
     axis (roll, pitch, yaw) [s] (one number: every axis);
     ``drag_per_mass_1_s``: linear drag / mass per body axis [1/s] (fuselage + rotor drag at
-    hover), fed forward by the outer loop's dynamic inversion.
+    hover), fed forward by the outer loop's dynamic inversion;
+    ``attitude_time_constant_s``: the autopilot's attitude loop, from an attitude + thrust
+    setpoint to the acceleration it gives, as one first-order lag [s] (position
+    configuration): the model-error labels compare the measured acceleration with the
+    commanded one through it, so that the loop's own lag is not learned as uncertainty.
 
     Derivation of the defaults from the plant's NOMINAL vehicle (dmrac/plant_sitl/model/
     iris.toml: m = 1.5 kg, k_f = 8.54858e-6 N/(rad/s)^2, w_idle = 100 rad/s, w_max = 1100
@@ -102,6 +106,11 @@ class VehicleConfig(Section):
     - drag_per_mass_1_s = ((D_x + 4 c_r w_h) / m, (D_y + 4 c_r w_h) / m, D_z / m) with the
       hover rotor speed w_h = sqrt(m g / (4 k_f)) = 655.9 rad/s: (0.2077, 0.2077, 0.1); rotor
       drag acts in the rotor plane only (plant_sitl/model/aero.py).
+    - attitude_time_constant_s = 1 / MC_ROLL_P + the roll-rate loop's time constant: the
+      attitude loop (P gain 6.5 1/s, PX4's default and the plant's) in series with the rate
+      loop above, two first-order lags taken as one: 1/6.5 + 0.0525 = 0.2063 s. Fitted to
+      flights' commanded and measured accelerations (the lag that leaves the least of the
+      label unexplained by the velocity): plant 0.15-0.2 s, PX4 SIH 0.2-0.25 s.
     tests/companion/test_vehicle_defaults.py computes each from the plant's model config.
     """
 
@@ -119,6 +128,9 @@ class VehicleConfig(Section):
     )
     drag_per_mass_1_s: tuple[float, float, float] = param(
         (0.208, 0.208, 0.1), size=3, lo=0.0, hi=10.0, unit="1/s", source=NOMINAL_IRIS
+    )
+    attitude_time_constant_s: float = param(
+        0.2063, lo=0.0, hi=2.0, unit="s", source=NOMINAL_IRIS + " (1/MC_ROLL_P + rate loop)"
     )
 
 

@@ -26,6 +26,13 @@ same inner loop with the outer loop's integral action, which no other controller
   mapping saturates), mapped to attitude + thrust by the outer loop's thrust mapping.
   The reference model is the outer loop's (omega_n, zeta) so both configurations share the
   translational error dynamics.
+  tau_att                          ``vehicle.attitude_time_constant_s``: the autopilot's
+                                   attitude loop as a first-order lag; the model-error
+                                   labels read the state against u_real = lag(a_map) - a_ff
+                                   (a_map: a_cmd as mapped, saturated; a_ff = a_r + D v + int),
+                                   not u, so the loop's lag is not learned as Delta: read
+                                   against u, on PX4 SIH (tau_att about 0.2 s) the learned
+                                   term fed the lag back and swung at about 1 Hz.
 
 ``autopilot`` (controller ``autopilot``, position configuration): no inner loop of the
 companion's at all; the trajectory's position, velocity and acceleration (and yaw) go to
@@ -148,6 +155,9 @@ class _CoreAdapter:
     def reset(self, x0: np.ndarray) -> None:
         self.core.reset(x0)
 
+    def command_realized(self, u: np.ndarray) -> None:
+        self.core.command_realized(u)
+
     def close(self) -> None:
         self.core.close()
 
@@ -245,6 +255,8 @@ class PositionInnerLoop:
         self.i_limit = ol.integral_limit_m_s2
         self.integral = np.zeros(3)  # k_i int(p_r - p) [m/s^2]
         self._last_accel = np.zeros(3)  # the acceleration the last step commanded
+        self.tau_att_s = cfg.vehicle.attitude_time_constant_s
+        self._accel_realized: np.ndarray | None = None  # a_cmd through the attitude loop
 
     def _signal(self, name: str) -> Callable[[NavState, Reference], np.ndarray]:
         if name == "commanded_acceleration":
@@ -258,18 +270,31 @@ class PositionInnerLoop:
     def reset(self, nav: NavState, ref: Reference) -> None:
         self.core.reset(self._state(nav, ref))
         self._last_accel = np.zeros(3)
+        self._accel_realized = None
 
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> AttitudeCommand:
         if self.signals is not None:
             self.z = np.concatenate([signal(nav, ref) for signal in self.signals])
         u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s, self.z)
-        accel = ref.accel_m_s2 + self.drag * nav.velocity_m_s + u + self.integral
+        feedforward = ref.accel_m_s2 + self.drag * nav.velocity_m_s + self.integral
+        accel = feedforward + u
         self.target = self.mapping(accel, ref.yaw_rad)
+        self.core.command_realized(self._realized(self.target.accel_m_s2, dt_s) - feedforward)
         if self.k_i > 0.0 and not self.target.saturated:  # anti-windup as the outer loop's
             self.integral += self.k_i * (ref.position_m - nav.position_m) * dt_s
             np.clip(self.integral, -self.i_limit, self.i_limit, out=self.integral)
         self._last_accel = accel
         return AttitudeCommand(self.target.q_wxyz, self.target.thrust)
+
+    def _realized(self, accel: np.ndarray, dt_s: float) -> np.ndarray:
+        """The acceleration the attitude loop makes of the commanded (saturated) one, as a
+        first-order lag of ``vehicle.attitude_time_constant_s``."""
+        if self._accel_realized is None or self.tau_att_s <= 0.0:
+            self._accel_realized = np.array(accel, dtype=float)
+        else:
+            alpha = dt_s / (self.tau_att_s + dt_s)
+            self._accel_realized = self._accel_realized + alpha * (accel - self._accel_realized)
+        return self._accel_realized
 
     def internals(self) -> dict[str, float]:
         out = self.core.internals()

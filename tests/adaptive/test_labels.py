@@ -61,3 +61,26 @@ def test_labels_with_an_external_derivative_and_an_input_z():
     x_mid = 0.5 * (x0 + x1)
     np.testing.assert_allclose(y, np.linalg.pinv(B) @ ((x1 - x0) / 0.05 - A @ x_mid - B @ u0))
     np.testing.assert_array_equal(z_at, [2.0])
+
+
+def test_a_lagging_actuator_is_not_learned_once_the_label_has_the_realized_command():
+    # x_dot = lag(u) + delta: read against u itself, the label carries the lag's
+    # u - lag(u) as uncertainty; against the realized command, it is delta
+    dt, delta, tau = 0.02, 0.7, 0.2
+    plain = ModelErrorLabeler(np.zeros((1, 1)), np.eye(1))
+    aware = ModelErrorLabeler(np.zeros((1, 1)), np.eye(1))
+    x, lagged = np.zeros(1), np.zeros(1)
+    out = {"plain": [], "aware": []}
+    for k in range(500):
+        u = np.array([np.sin(2 * np.pi * 1.0 * k * dt)])  # 1 Hz, as the swing seen on PX4
+        if k:
+            out["plain"].append(plain.label(x, dt)[1][0])
+            out["aware"].append(aware.label(x, dt)[1][0])
+        lagged = lagged + dt / (tau + dt) * (u - lagged)
+        plain.record(x, u)
+        aware.record(x, u)
+        aware.realized(lagged)
+        np.testing.assert_array_equal(aware.command, lagged)
+        x = x + dt * (lagged + delta)
+    np.testing.assert_allclose(out["aware"], delta, atol=1e-9)
+    assert np.std(out["plain"]) > 0.5  # |u - lag(u)| ~ 0.8 of the command's amplitude

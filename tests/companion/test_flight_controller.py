@@ -115,3 +115,40 @@ def test_a_frozen_integrator_keeps_its_value_through_the_climbs_reset(configurat
     controller.step(_nav([-0.2, 0.0, -1.8]), _ref(), 0.05)
     np.testing.assert_array_equal(controller.integral, [0.1, -0.2, -1.5])
     controller.close()
+
+
+@pytest.mark.timeout(60)
+def test_the_labels_compare_with_the_acceleration_the_attitude_loop_realizes():
+    """Position configuration: the command a model-error label is read against is the
+    commanded (mapped) acceleration through vehicle.attitude_time_constant_s, less the feed-
+    forward; with 0 it is the command itself."""
+    import numpy as np
+
+    dt = 0.02
+    recorded = {}
+    for tau in (0.0, 0.2):
+        cfg = CompanionConfig().with_values(
+            controller__name="gpmrac",
+            controller__configuration="position",
+            vehicle__attitude_time_constant_s=tau,
+        )
+        controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+        loop = controller.loop
+        controller.reset(_nav([0.0, 0.0, -2.0]), _ref())
+        accels, commands = [], []
+        for i, x in enumerate((0.0, -0.5, -0.5)):  # a step in the position error
+            controller.step(_nav([x, 0.0, -2.0], dt * i), _ref(), dt)
+            accels.append(loop.target.accel_m_s2.copy())
+            feedforward = _ref().accel_m_s2 + loop.drag * 0.0
+            commands.append(controller.core.labeler.command + feedforward)
+        recorded[tau] = (np.array(accels), np.array(commands))
+        controller.close()
+    accels, commands = recorded[0.0]
+    np.testing.assert_allclose(commands, accels, atol=1e-12)
+    accels, commands = recorded[0.2]
+    alpha = dt / (0.2 + dt)
+    lag = [accels[0]]
+    for a in accels[1:]:
+        lag.append(lag[-1] + alpha * (a - lag[-1]))
+    np.testing.assert_allclose(commands, lag, atol=1e-12)
+    assert np.abs(commands[1] - accels[1]).max() > 0.1  # the step is seen lagged

@@ -2,8 +2,8 @@
 
 Each default of :class:`dmrac.companion.config.VehicleConfig` is computed here again from
 the plant's model config, by the derivation its docstring gives; the tolerances are the
-rounding of the written defaults (4 decimals for the hover thrust and the rate-loop time
-constant, 3 for the drag).
+rounding of the written defaults (4 decimals for the hover thrust and the rate-loop and
+attitude-loop time constants, 3 for the drag).
 """
 
 from __future__ import annotations
@@ -40,6 +40,12 @@ def test_rate_loop_time_constant_is_the_plants_closed_roll_rate_loop(nominal):
     assert roll == pitch == pytest.approx(plant, abs=ROUNDING_4_DECIMALS)
     # yaw: a design value above every autopilot's roll loop (the docstring's reason)
     assert yaw > plant
+
+
+def test_attitude_time_constant_is_the_plants_attitude_loop_over_its_rate_loop(nominal):
+    # 1 / MC_ROLL_P in series with the closed roll-rate loop, two lags taken as one
+    plant = 1.0 / nominal.gains.mc_roll_p + Simulator(nominal, 0).rate_loop_time_constant_s
+    assert VehicleConfig().attitude_time_constant_s == pytest.approx(plant, abs=ROUNDING_4_DECIMALS)
 
 
 def test_drag_per_mass_is_the_plants_linear_drag_at_hover(nominal):
