@@ -111,8 +111,21 @@ def _new_run_dir(root: Path) -> Path:
     return path
 
 
-def _stop_on_sigterm(signum, frame) -> None:
+#: the signals that stop the plant (its record flushed)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _stop_on_signal(signum, frame) -> None:
     raise KeyboardInterrupt
+
+
+def _handle_stop_signals() -> None:
+    """SIGINT and SIGTERM stop the plant whatever its parent left them as: a background job
+    of a non-interactive shell (``dmrac sitl &`` in a script, CI) starts with SIGINT
+    ignored, and Python then installs no handler of its own."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _stop_on_signal)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -142,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         f"{clock}{signed}); run dir {run_dir}",
         flush=True,
     )
-    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    _handle_stop_signals()
     try:
         while plant.running and (args.duration is None or plant.sim.time_s < args.duration):
             time.sleep(0.05)

@@ -148,3 +148,26 @@ def test_bad_arguments_give_one_clear_line_and_exit_code_2(tmp_path, args, expec
     assert len(lines) == 1 and lines[0].startswith("dmrac sitl: error: "), err
     assert expected in lines[0]
     assert not (tmp_path / "run").exists()  # no run directory for a run that never started
+
+
+@pytest.mark.timeout(180)
+def test_sitl_stops_on_sigint_even_when_started_with_it_ignored(tmp_path):
+    """As a background job of a non-interactive shell (``dmrac sitl &`` in a script) starts:
+    SIGINT ignored, which Python would keep."""
+    port = free_udp_port()
+    proc = sitl(
+        "--link",
+        f"udpin://127.0.0.1:{port}",
+        "--out",
+        str(tmp_path),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        proc.stdout.readline()
+        client = Client(port)
+        client.wait_heartbeat(timeout=START_TIMEOUT_S)
+        client.close()
+        assert interrupt(proc, STOP_TIMEOUT_S) == 0
+    finally:
+        proc.kill()
+    assert (tmp_path / "stats.json").exists()  # stopped through the plant's own stop
