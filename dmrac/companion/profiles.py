@@ -32,6 +32,7 @@ import numpy as np
 
 from dmrac.errors import UserError
 from dmrac.protocols import px4
+from dmrac.protocols.ardupilot import GUID_OPTION_THRUST_AS_THRUST, CopterMode, decode_custom_mode
 from dmrac.protocols.mavlink import mavlink2
 
 
@@ -258,30 +259,6 @@ class Px4Profile(AutopilotProfile):
         )
 
 
-class ArduCopterMode(enum.IntEnum):
-    """ArduCopter's flight modes: HEARTBEAT.custom_mode and DO_SET_MODE's param2."""
-
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    DRIFT = 11
-    SPORT = 13
-    POSHOLD = 16
-    BRAKE = 17
-    SMART_RTL = 21
-    GUIDED_NOGPS = 20
-
-
-#: ArduPilot's GUID_OPTIONS bit: SET_ATTITUDE_TARGET's thrust field is thrust, not climb rate
-GUID_OPTIONS_THRUST = 8
-
-
 class ArduCopterProfile(AutopilotProfile):
     name = "ardupilot"
     mav_autopilot = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -303,11 +280,11 @@ class ArduCopterProfile(AutopilotProfile):
         "OFFBOARD": Mode.OFFBOARD,
     }
 
-    _MODES: ClassVar[dict[Mode, ArduCopterMode]] = {
-        Mode.OFFBOARD: ArduCopterMode.GUIDED,
-        Mode.HOLD: ArduCopterMode.LOITER,
-        Mode.LAND: ArduCopterMode.LAND,
-        Mode.RETURN: ArduCopterMode.RTL,
+    _MODES: ClassVar[dict[Mode, CopterMode]] = {
+        Mode.OFFBOARD: CopterMode.GUIDED,
+        Mode.HOLD: CopterMode.LOITER,
+        Mode.LAND: CopterMode.LAND,
+        Mode.RETURN: CopterMode.RTL,
     }
     _ROLES: ClassVar[dict[int, Mode]] = {int(v): k for k, v in _MODES.items()}
 
@@ -315,10 +292,8 @@ class ArduCopterProfile(AutopilotProfile):
         return self._ROLES.get(int(custom_mode), Mode.OTHER)
 
     def mode_name(self, custom_mode: int) -> str:
-        try:
-            return ArduCopterMode(int(custom_mode)).name
-        except ValueError:
-            return f"custom_mode {custom_mode}"
+        mode = decode_custom_mode(int(custom_mode))
+        return f"custom_mode {custom_mode}" if mode is None else mode.name
 
     def set_mode_command(self, mode: Mode) -> tuple[int, tuple[float, ...]]:
         if mode not in self._MODES:
@@ -328,7 +303,7 @@ class ArduCopterProfile(AutopilotProfile):
 
     def guided_thrust(self, params: dict[str, float], want_thrust: bool) -> GuidedThrust:
         options = int(params.get("GUID_OPTIONS", 0.0))
-        if options & GUID_OPTIONS_THRUST:
+        if options & GUID_OPTION_THRUST_AS_THRUST:
             return GuidedThrust("boosted")
         # WPNAV_SPEED_UP / _DN are in cm/s
         return GuidedThrust(

@@ -73,7 +73,6 @@ from dmrac.companion.link import Link, SigningError
 from dmrac.companion.link_budget import LinkBudgetError, plan_streams
 from dmrac.companion.phases import AIRBORNE_PHASES, COMMANDING, Phase
 from dmrac.companion.profiles import (
-    GUID_OPTIONS_THRUST,
     AutopilotProfile,
     GuidedThrust,
     Mode,
@@ -103,6 +102,7 @@ from dmrac.companion.trajectories import (
     Waypoints,
 )
 from dmrac.errors import UserError
+from dmrac.protocols.ardupilot import GUID_OPTION_THRUST_AS_THRUST
 from dmrac.protocols.mavlink import mavlink2
 from dmrac.timers import HeldTimer
 
@@ -581,12 +581,14 @@ class Session:
         want_thrust = self.cfg.autopilot.guided_thrust == "thrust"
         if want_thrust and "GUID_OPTIONS" in p.flight_params and "GUID_OPTIONS" in self._params:
             options = int(self._params["GUID_OPTIONS"])
-            if not options & GUID_OPTIONS_THRUST:
+            if not options & GUID_OPTION_THRUST_AS_THRUST:
                 if "GUID_OPTIONS" not in self._restore:
                     self._restore["GUID_OPTIONS"] = float(options)
                     self._event(t, "GUID_OPTIONS: setting bit 3 (thrust) for the flight")
                 if self._resend_due(t):
-                    self.link.set_param("GUID_OPTIONS", float(options | GUID_OPTIONS_THRUST))
+                    self.link.set_param(
+                        "GUID_OPTIONS", float(options | GUID_OPTION_THRUST_AS_THRUST)
+                    )
                 self._waiting(t, "no echo of GUID_OPTIONS with bit 3 set")
                 return False
         self.thrust = p.guided_thrust(self._params, want_thrust)

@@ -29,6 +29,7 @@ from dmrac.companion.telemetry import (
     SysStatus,
 )
 from dmrac.constants import GRAVITY_M_S2
+from dmrac.protocols.ardupilot import GUID_OPTION_THRUST_AS_THRUST
 from dmrac.protocols.mavlink import mavlink2
 
 FRAME_S = 0.02
@@ -43,7 +44,6 @@ PARAMS = {
     "WPNAV_SPEED_UP": 250.0,
     "WPNAV_SPEED_DN": 150.0,
 }
-GUID_OPTIONS_THRUST = 8
 BLOWN_AWAY_M = 10.0  # the "blown_away" event's jump [m]
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -166,7 +166,7 @@ class FakeLink(Link):
     def climb_rate_field(self) -> bool:
         """ArduPilot's default: SET_ATTITUDE_TARGET's thrust is a climb-rate request."""
         guided = self.profile_for_modes.name == "ardupilot"
-        return guided and not int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST
+        return guided and not int(self.params["GUID_OPTIONS"]) & GUID_OPTION_THRUST_AS_THRUST
 
     def heartbeat(self) -> None:
         pass

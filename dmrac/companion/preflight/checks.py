@@ -34,11 +34,11 @@ from dmrac.companion.link_budget import StreamPlan
 from dmrac.companion.profiles import (
     ARDUPILOT,
     DEFAULT_STATE_RATE_HZ,
-    GUID_OPTIONS_THRUST,
     PX4,
     AutopilotProfile,
     VehicleIdentity,
 )
+from dmrac.protocols.ardupilot import GUID_OPTION_THRUST_AS_THRUST
 from dmrac.protocols.mavlink import mavlink2
 
 
@@ -442,7 +442,7 @@ def check_ardupilot_failsafes(obs: Observation, period_s: float, guided_thrust: 
         rows.append(_missing("GUID_OPTIONS", "what SET_ATTITUDE_TARGET's thrust means"))
     else:
         o = int(options)
-        if o & GUID_OPTIONS_THRUST:
+        if o & GUID_OPTION_THRUST_AS_THRUST:
             meaning = "bit 3 set: the thrust field is thrust"
         elif guided_thrust == "thrust":
             meaning = "bit 3 clear: the flight sets it and restores it (autopilot.guided_thrust)"
