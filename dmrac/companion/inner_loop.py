@@ -30,9 +30,7 @@ same inner loop with the outer loop's integral action, which no other controller
                                    attitude loop as a first-order lag; the model-error
                                    labels read the state against u_real = lag(a_map) - a_ff
                                    (a_map: a_cmd as mapped, saturated; a_ff = a_r + D v + int),
-                                   not u, so the loop's lag is not learned as Delta: read
-                                   against u, on PX4 SIH (tau_att about 0.2 s) the learned
-                                   term fed the lag back and swung at about 1 Hz.
+                                   not u, so the loop's lag is not learned as Delta
 
 ``autopilot`` (controller ``autopilot``, position configuration): no inner loop of the
 companion's at all; the trajectory's position, velocity and acceleration (and yaw) go to
@@ -154,6 +152,11 @@ class _CoreAdapter:
 
     def reset(self, x0: np.ndarray) -> None:
         self.core.reset(x0)
+
+    @property
+    def learns_from_labels(self) -> bool:
+        """The core reads model-error labels (it wants the realized command)."""
+        return self.core.labeler is not None
 
     def command_realized(self, u: np.ndarray) -> None:
         self.core.command_realized(u)
@@ -279,7 +282,9 @@ class PositionInnerLoop:
         feedforward = ref.accel_m_s2 + self.drag * nav.velocity_m_s + self.integral
         accel = feedforward + u
         self.target = self.mapping(accel, ref.yaw_rad)
-        self.core.command_realized(self._realized(self.target.accel_m_s2, dt_s) - feedforward)
+        if self.core.learns_from_labels:
+            realized = self._realized(self.target.accel_m_s2, dt_s)
+            self.core.command_realized(realized - feedforward)
         if self.k_i > 0.0 and not self.target.saturated:  # anti-windup as the outer loop's
             self.integral += self.k_i * (ref.position_m - nav.position_m) * dt_s
             np.clip(self.integral, -self.i_limit, self.i_limit, out=self.integral)
