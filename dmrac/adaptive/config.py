@@ -57,7 +57,9 @@ class LawConfig(Section):
     ``normalize``: divide the law by ``1 + Phi^T Phi``; ``nu_max``: saturation of each
     component of ``nu_ad`` [units of u]; ``publish`` (DMRAC): at a publish W is ``reset`` to
     the trained last layer theta_n, ``carry``-ed over unchanged, or ``refit`` by ridge least
-    squares of the buffer's labels on its new features.
+    squares of the buffer's labels on its new features; ``composite_gain`` [-]: k_c of
+    the composite term, which also drives W by the model-error labels' prediction error
+    (0: the paper's law; controllers without model-error labels ignore it).
     """
 
     section: ClassVar[str] = "adaptive.law"
@@ -68,6 +70,7 @@ class LawConfig(Section):
     normalize: bool = param(True)
     nu_max: float = param(10.0, positive=True, unit="units of u")
     publish: str = param("reset", choices=PUBLISH_RULES)
+    composite_gain: float = param(0.0, nonneg=True)
 
     def check(self) -> None:
         if self.projection_eps >= 1.0:

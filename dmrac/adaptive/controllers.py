@@ -12,7 +12,10 @@ Symbols (paper Sec. III-V):
   u           ``-K x + K_r r - nu_ad``
   nu_ad       adaptive element: 0 (baseline), ``W^T Phi(z)`` (MRAC: RBF features; DMRAC: DNN
               features), or the GP posterior mean at z (GP-MRAC)
-  W, Gamma    weights and learning rate of ``W_dot = Gamma proj(W, Phi e^T P B)``
+  W, Gamma    weights and learning rate of ``W_dot = Gamma proj(W, Phi e^T P B)``, plus,
+              with ``law.composite_gain`` k_c > 0 and model-error labels (y at z_y), the
+              composite term ``-k_c Gamma Phi(z_y) (W^T Phi(z_y) - y)^T`` (normalised;
+              :mod:`dmrac.adaptive.law`)
 
 Safety ("guard every learned output"): nu_ad is saturated to ``law.nu_max`` per component; a
 non-finite Phi or nu_ad is a fault: nu_ad = 0 for that step (the baseline acts alone), the
@@ -89,7 +92,18 @@ class _LawController(BaselineController):
         nu = self.W.T @ phi
         if not self.frozen and not self.supervised_out:
             self.W = self.law.step(self.W, phi, self.e, dt)
+            self._composite(dt)
         return nu
+
+    def _composite(self, dt: float) -> None:
+        """The law's composite term on this step's model-error label, if it has one."""
+        k_c = self.config.law.composite_gain
+        if k_c <= 0.0 or self._label is None or not _finite(self._label[1]):
+            return
+        z_y, y = self._label
+        phi_y = self._features(z_y)
+        if _finite(phi_y):
+            self.W = self.law.composite_step(self.W, phi_y, y, k_c, dt)
 
     def _weights(self) -> np.ndarray | None:
         return self.W

@@ -11,6 +11,10 @@ Symbols:
   Gamma     learning rate ``diag(gamma)`` (k); the paper's ``Gamma = 0.5 I``
   P, B      Lyapunov solution and input matrix; the law uses ``P B`` (n x m)
 
+  y, Phi_y  a model-error label y ~ Delta(z_y) (:mod:`dmrac.adaptive.labels`) and the
+            features at its input point, Phi_y = Phi(z_y)
+  k_c       ``law.composite_gain``: the weight of the label's prediction error
+
 Law: with ``e_dot = A_rm e + B (W*^T Phi - W^T Phi + eps)`` and
 ``V = e^T P e + tr((W - W*)^T Gamma^-1 (W - W*))``,
 
@@ -20,6 +24,16 @@ gives ``V_dot = -e^T Q e + 2 e^T P B eps``. Normalising by ``1 + Phi^T Phi`` bou
 effective gain ``Gamma |Phi|^2 / (1 + |Phi|^2) < Gamma`` however large trained features grow,
 which keeps the explicit Euler step at a fixed dt (0.05 s) stable after a publish has
 enlarged the features.
+
+Composite term (k_c > 0; Slotine & Li's composite adaptation, the current-data half of
+Chowdhary & Johnson's concurrent learning): where a label measures Delta itself, W also
+descends the label's prediction error,
+
+    W_dot += -k_c Gamma Phi_y (W^T Phi_y - y)^T / (1 + Phi_y^T Phi_y)
+
+which adds ``-k_c |W~^T Phi_y|^2 / (1 + |Phi_y|^2)`` (plus the label's noise) to V_dot: W
+converges from what the labels measure, not only from the tracking error, which the
+baseline law keeps small and so leaves the e-driven update slow. k_c = 0 is the paper's law.
 """
 
 from __future__ import annotations
@@ -31,7 +45,8 @@ from dmrac.adaptive.projection import clip_columns, gamma_projection
 
 
 class AdaptiveLaw:
-    """Explicit-Euler discretisation of ``W_dot = Gamma proj(W, Phi e^T P B)``."""
+    """Explicit-Euler discretisation of ``W_dot = Gamma proj(W, Phi e^T P B)`` (and of the
+    composite term, :meth:`composite_step`)."""
 
     def __init__(
         self,
@@ -58,6 +73,19 @@ class AdaptiveLaw:
         gamma = self.Gamma if self.Gamma.ndim else np.full(phi.shape, float(self.Gamma))
         w_max = np.inf if self.w_max is None else self.w_max
         return _euler_step(W, phi, e, self.PB, gamma, w_max, self.eps, self.normalize, dt)
+
+    def composite_step(
+        self, W: np.ndarray, phi_y: np.ndarray, y: np.ndarray, k_c: float, dt: float
+    ) -> np.ndarray:
+        """W after ``dt`` [s] of the composite term for label ``y`` (m) at features
+        ``phi_y`` (k), gain ``k_c`` [-] (a new array); projected onto the ball like the
+        law, and refused (W itself) when not finite."""
+        gamma = self.Gamma if self.Gamma.ndim else np.full(phi_y.shape, float(self.Gamma))
+        step = np.outer(gamma * phi_y, W.T @ phi_y - y) * (k_c * dt / (1.0 + phi_y @ phi_y))
+        W_next = W - step
+        if self.w_max is not None:
+            W_next = clip_columns(W_next, self.w_max)
+        return W_next if np.isfinite(W_next).all() else W.copy()
 
 
 @njit(cache=True, error_model="numpy")

@@ -120,3 +120,28 @@ def test_sparse_gp_regresses_and_respects_budget() -> None:
     X = rng.uniform(-0.9, 0.9, (200, 2))
     err = np.array([gp.mean(x) - f(x) for x in X])
     assert np.sqrt(np.mean(err**2)) < 0.05
+
+
+def test_composite_term_fits_the_labels_and_keeps_the_guards() -> None:
+    """k_c > 0: W descends the labels' prediction error (W^T Phi_y -> y), one gradient
+    step per label, projected onto the ball; a non-finite label changes nothing."""
+    rng = np.random.default_rng(0)
+    rm = design_second_order(A2, B2, omega_n=2.0, zeta=0.9)
+    law = AdaptiveLaw(2.0, rm.PB, w_max=10.0)
+    W_star = np.array([[0.8], [-0.5], [0.3]])  # Delta(z) = W*^T Phi(z)
+    W = np.zeros((3, 1))
+    errors = []
+    for _ in range(2000):
+        phi = np.array([1.0, *rng.uniform(-1.0, 1.0, 2)])
+        y = W_star.T @ phi
+        errors.append(abs(float((W.T @ phi - y)[0])))
+        W = law.composite_step(W, phi, y, 1.0, 0.05)
+    assert np.mean(errors[-200:]) < 0.02 * np.mean(errors[:20])
+    np.testing.assert_allclose(W, W_star, atol=0.02)
+    # the ball: a label that wants W far out leaves every column within w_max
+    big = law.composite_step(np.zeros((3, 1)), np.ones(3), np.array([1e6]), 1.0, 0.05)
+    assert np.linalg.norm(big[:, 0]) <= 10.0 + 1e-9
+    same = law.composite_step(W, np.ones(3), np.array([np.nan]), 1.0, 0.05)
+    np.testing.assert_array_equal(same, W)
+    # gain 0 is the paper's law: nothing moves
+    np.testing.assert_array_equal(law.composite_step(W, np.ones(3), np.array([5.0]), 0.0, 0.05), W)

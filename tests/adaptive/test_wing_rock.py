@@ -6,6 +6,8 @@ baseline, MRAC and GP-MRAC runs and the short lockstep run stay in the fast subs
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -34,6 +36,7 @@ _CASES = {
     "dmrac_model_error": ("dmrac", {}),
     "dmrac_model_error_sgd": ("dmrac", {"optimizer": "sgd", "lr": 0.01}),
     "dmrac_dmrgen": ("dmrac", {"label": "dmrgen"}),
+    "dmrac_composite": ("dmrac", {"composite_gain": 1.0}),
 }
 
 
@@ -46,7 +49,10 @@ class _Runs:
     def __call__(self, case: str):
         if case not in self._runs:
             name, kwargs = _CASES[case]
-            controller, trajectory = run(name, config(**kwargs))
+            composite = kwargs.pop("composite_gain", 0.0)
+            cfg = config(**kwargs)
+            cfg = cfg.replace(law=dataclasses.replace(cfg.law, composite_gain=composite))
+            controller, trajectory = run(name, cfg)
             controller.close()
             self._runs[case] = (controller, trajectory)
         return self._runs[case]
@@ -80,6 +86,22 @@ def test_wing_rock_dmrac_model_error_reduces_tracking_error(runs: _Runs) -> None
     controller = runs("dmrac_model_error")[0]
     assert controller.fallbacks == 0
     assert controller.rounds.published >= 20
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_wing_rock_composite_term_learns_delta_sooner(runs: _Runs) -> None:
+    """law.composite_gain 1: W also descends the labels' prediction error, so the first
+    seconds, before the network has trained, track closer than with the law alone."""
+    early = {
+        case: rms_tracking_error({k: v[: int(round(5.0 / DT))] for k, v in runs(case)[1].items()})
+        for case in ("baseline", "dmrac_model_error", "dmrac_composite")
+    }
+    for case, value in early.items():
+        RESULTS[f"wing_rock RMS, first 5 s: {case}"] = value
+    assert early["dmrac_composite"] < 0.8 * early["dmrac_model_error"], early
+    assert runs.reduction("dmrac_composite") >= runs.reduction("dmrac_model_error") - 0.05
+    assert runs("dmrac_composite")[0].fallbacks == 0
 
 
 @pytest.mark.slow
