@@ -183,6 +183,12 @@ class BaselineController:
         self.x_rm = Ad @ self.x_rm + Bd @ r
         return self.u
 
+    @property
+    def last_label(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """This step's model-error label ``(z_y, y)`` (None without labels or before the
+        second step)."""
+        return self._label
+
     def command_realized(self, u: np.ndarray) -> None:
         """What this step's u becomes on the way to the plant (a caller's saturation or
         actuator model), for the model-error labels; without labels nothing."""

@@ -30,7 +30,9 @@ same inner loop with the outer loop's integral action, which no other controller
                                    attitude loop as a first-order lag; the model-error
                                    labels read the state against u_real = lag(a_map) - a_ff
                                    (a_map: a_cmd as mapped, saturated; a_ff = a_r + D v + int),
-                                   not u, so the loop's lag is not learned as Delta
+                                   not u, so the loop's lag is not learned as Delta;
+                                   and without the reference's velocity jumps beyond
+                                   its acceleration (a circle that starts at speed)
 
 ``autopilot`` (controller ``autopilot``, position configuration): no inner loop of the
 companion's at all; the trajectory's position, velocity and acceleration (and yaw) go to
@@ -260,6 +262,8 @@ class PositionInnerLoop:
         self._last_accel = np.zeros(3)  # the acceleration the last step commanded
         self.tau_att_s = cfg.vehicle.attitude_time_constant_s
         self._accel_realized: np.ndarray | None = None  # a_cmd through the attitude loop
+        # the last step's realized correction and reference, for the next step's label
+        self._realized_pending: tuple[np.ndarray, Reference] | None = None
 
     def _signal(self, name: str) -> Callable[[NavState, Reference], np.ndarray]:
         if name == "commanded_acceleration":
@@ -274,8 +278,11 @@ class PositionInnerLoop:
         self.core.reset(self._state(nav, ref))
         self._last_accel = np.zeros(3)
         self._accel_realized = None
+        self._realized_pending = None
 
     def step(self, nav: NavState, ref: Reference, dt_s: float) -> AttitudeCommand:
+        if self._realized_pending is not None:
+            self._label_interval(ref, dt_s)
         if self.signals is not None:
             self.z = np.concatenate([signal(nav, ref) for signal in self.signals])
         u = self.core(self._state(nav, ref), np.zeros(3), dt_s, nav.t_s, self.z)
@@ -285,11 +292,26 @@ class PositionInnerLoop:
         if self.core.learns_from_labels:
             realized = self._realized(self.target.accel_m_s2, dt_s)
             self.core.command_realized(realized - feedforward)
+            self._realized_pending = (realized - feedforward, ref)
         if self.k_i > 0.0 and not self.target.saturated:  # anti-windup as the outer loop's
             self.integral += self.k_i * (ref.position_m - nav.position_m) * dt_s
             np.clip(self.integral, -self.i_limit, self.i_limit, out=self.integral)
         self._last_accel = accel
         return AttitudeCommand(self.target.q_wxyz, self.target.thrust)
+
+    def _label_interval(self, ref: Reference, dt_s: float) -> None:
+        """The label of the step that ends now reads the change of the velocity error
+        against the realized command; the error also changes by the reference's own
+        velocity jump beyond its acceleration (a circle that starts at speed: 1.26 m/s in
+        one step), which is no dynamics of the vehicle. Taken out of the command here, the
+        label is the vehicle's acceleration less the realized and the reference's, whatever
+        the trajectory (0 for a smooth reference)."""
+        u_realized, ref_prev = self._realized_pending
+        self._realized_pending = None
+        jump = (ref.velocity_m_s - ref_prev.velocity_m_s) / dt_s - 0.5 * (
+            ref.accel_m_s2 + ref_prev.accel_m_s2
+        )
+        self.core.command_realized(u_realized - jump)
 
     def _realized(self, accel: np.ndarray, dt_s: float) -> np.ndarray:
         """The acceleration the attitude loop makes of the commanded (saturated) one, as a

@@ -152,3 +152,38 @@ def test_the_labels_compare_with_the_acceleration_the_attitude_loop_realizes():
         lag.append(lag[-1] + alpha * (a - lag[-1]))
     np.testing.assert_allclose(commands, lag, atol=1e-12)
     assert np.abs(commands[1] - accels[1]).max() > 0.1  # the step is seen lagged
+
+
+@pytest.mark.timeout(60)
+def test_a_reference_that_starts_at_speed_is_no_uncertainty_in_the_labels():
+    """A circle starts at full speed: the velocity error jumps by 1.26 m/s in one step. The
+    label of that step is the vehicle's acceleration less the realized command and the
+    reference's acceleration, not the jump over dt (-63 m/s^2)."""
+    import numpy as np
+
+    from dmrac.companion.trajectories import Reference
+
+    dt = 0.02
+    cfg = CompanionConfig().with_values(
+        controller__name="gpmrac",
+        controller__configuration="position",
+        vehicle__attitude_time_constant_s=0.0,
+        adaptive__derivative_tau_s=0.0,
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    p0 = np.array([0.0, 0.0, -2.0])
+    still = Reference(p0, np.zeros(3), np.zeros(3), 0.0)
+    moving = Reference(p0, np.array([0.0, 1.26, 0.0]), np.array([-0.79, 0.0, 0.0]), 0.0)
+    controller.reset(_nav(p0), still)
+    labels, commands = [], []
+    for i, ref in enumerate((still, still, moving, moving)):
+        controller.step(_nav(p0, dt * i), ref, dt)
+        labels.append(controller.core.last_label)
+        commands.append(controller.core.labeler.command.copy())  # the realized correction
+    controller.close()
+    assert labels[0] is None
+    # the vehicle held still over the jump: its acceleration 0, the reference's the mean
+    # of 0 and a_r, the command the one realized after step 1
+    y_jump = labels[2][1]
+    np.testing.assert_allclose(y_jump, -commands[1] - 0.5 * moving.accel_m_s2, atol=1e-9)
+    assert np.abs(y_jump).max() < 1.0, y_jump  # not 1.26 / 0.02
