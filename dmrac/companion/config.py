@@ -448,7 +448,10 @@ class EstimatorConfig(Section):
     estimator corrects its published position apart from its velocity: on PX4 SIH, with
     none, 45 % of LOCAL_POSITION_NED samples were gated);
     ``angular_accel_rad_s2`` drives the body rates, ``gyro_bias_rad_s`` /
-    ``accel_bias_m_s2`` per sqrt(s) drive the biases (estimated when ``biases``).
+    ``accel_bias_m_s2`` per sqrt(s) drive the biases (estimated when ``biases``);
+    ``velocity_bias_m_s`` [m/s per sqrt(s)] drives the offset of the published velocity
+    from the one its position moves with (0: none, the velocity is taken as it comes; PX4
+    SIH's was 0.36 m/s RMS off SIH's truth while its position was within 0.2 m).
     ``gate_probability``: chi-square quantile above which an innovation is rejected;
     after ``max_rejections`` in a row from one sensor its states are re-opened (the
     covariance reset) and the next measurement is taken, counted as a reset.
@@ -468,6 +471,7 @@ class EstimatorConfig(Section):
     angular_accel_rad_s2: float = _noise(10.0, "rad/s^2/sqrt(Hz)")
     gyro_bias_rad_s: float = _noise(1e-3, "rad/s/sqrt(s)")
     accel_bias_m_s2: float = _noise(1e-2, "m/s^2/sqrt(s)")
+    velocity_bias_m_s: float = param(0.1, lo=0.0, hi=1e3, unit="m/s/sqrt(s)")
     biases: bool = param(True)
     gate_probability: float = param(0.9999, lo=0.5, hi=1.0 - 1e-12)
     max_rejections: int = param(25, integer=True, lo=1, hi=100000)

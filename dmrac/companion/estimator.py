@@ -3,11 +3,17 @@ rates and (optionally) gyro and accelerometer biases from HIGHRES_IMU,
 ATTITUDE_QUATERNION and LOCAL_POSITION_NED at their own rates.
 
 Symbols (world NED, body FRD, SI):
-  x = [p (3), v (3), eta (3), omega (3), b_g (3), b_a (3)]   (biases only if configured)
+  x = [p (3), v (3), eta (3), omega (3), b_g (3), b_a (3), b_v (3)]
+             (b_g, b_a only with ``biases``; b_v only with ``velocity_bias_m_s`` > 0)
   p, v       position [m], velocity [m/s]
   eta        ZYX Euler angles (phi, theta, psi) [rad];  R(eta) body-to-world
   omega      body rates [rad/s] (a random walk driven by angular acceleration)
   b_g, b_a   gyro [rad/s] and accelerometer [m/s^2] biases (random walks)
+  b_v        offset of the autopilot's published velocity from the velocity its published
+             position moves with [m/s] (a random walk): PX4 SIH's LOCAL_POSITION_NED
+             velocity was off from SIH's truth by 0.36 m/s RMS for seconds at a time while
+             its position stayed within 0.2 m, so the position alone says what v is at low
+             frequency and the published velocity adds the fast part
   f_m        measured specific force (the prediction's input, held between IMU samples)
   g e3       gravity along NED down
 Process:     p' = v,  v' = R(eta) (f_m - b_a) + g e3,  eta' = T(eta) omega,  omega' = 0,
@@ -18,7 +24,7 @@ Process:     p' = v,  v' = R(eta) (f_m - b_a) + g e3,  eta' = T(eta) omega,  ome
 Measurements:
   attitude   z = eta (from the quaternion), residual wrapped to [-pi, pi)
   gyro       z = omega + b_g
-  position   z = [p, v]
+  position   z = [p, v (+ b_v)]
 Gate:        innovation y, S = H P H^T + R; reject if y^T S^-1 y > chi2_k^-1(P_gate)
              (counted per sensor); non-finite measurements are rejected before that.
 
@@ -59,6 +65,8 @@ P, V, E, W, BG, BA = (
     slice(12, 15),
     slice(15, 18),
 )
+#: b_v's place: the last three states (15:18 without the IMU biases, 18:21 with them)
+_N_BASE, _N_IMU_BIASES, _N_VELOCITY_BIAS = 12, 6, 3
 MAX_STEP_S = 0.02
 _EYE3 = np.eye(3)
 SENSORS = ("attitude", "gyro", "position")
@@ -98,15 +106,16 @@ class EkfCounters:
 class _NavFilter(ExtendedKalmanFilter):
     """filterpy's EKF with the nonlinear state propagation of this module."""
 
-    def __init__(self, dim_x: int):
+    def __init__(self, dim_x: int, accel_bias: bool):
         super().__init__(dim_x=dim_x, dim_z=3)
         self.x = np.zeros(dim_x)
         self.accel_input = np.zeros(3)
+        self.accel_bias = accel_bias
 
     def predict_x(self, u=0) -> None:
         x, dt = self.x, self.dt
         R = rot.euler_to_rotation(*x[E])
-        f = self.accel_input - (x[BA] if x.size > 15 else 0.0)
+        f = self.accel_input - (x[BA] if self.accel_bias else 0.0)
         x_new = x.copy()
         x_new[P] = x[P] + dt * x[V]
         x_new[V] = x[V] + dt * (R @ f + GRAVITY_M_S2 * np.array([0.0, 0.0, 1.0]))
@@ -120,8 +129,10 @@ class Ekf:
 
     def __init__(self, cfg: EstimatorConfig):
         self.cfg = cfg
-        self.n = 18 if cfg.biases else 12
-        self.kf = _NavFilter(self.n)
+        n = _N_BASE + (_N_IMU_BIASES if cfg.biases else 0)
+        self._bv = slice(n, n + _N_VELOCITY_BIAS) if cfg.velocity_bias_m_s > 0.0 else None
+        self.n = n + (_N_VELOCITY_BIAS if self._bv is not None else 0)
+        self.kf = _NavFilter(self.n, cfg.biases)
         self._eye = np.eye(self.n)
         self.counters = EkfCounters()
         self.t_s: float | None = None
@@ -142,7 +153,9 @@ class Ekf:
         self._H = {
             "attitude": self._selector(E),
             "gyro": self._selector(W) + (self._selector(BG) if cfg.biases else 0.0),
-            "position": np.vstack([self._selector(P), self._selector(V)]),
+            "position": np.vstack(
+                [self._selector(P), self._selector(V) + self._selector_or_zero(self._bv)]
+            ),
         }
 
     def _selector(self, block: slice) -> np.ndarray:
@@ -150,12 +163,17 @@ class Ekf:
         H[:, block] = np.eye(3)
         return H
 
+    def _selector_or_zero(self, block: slice | None) -> np.ndarray:
+        return np.zeros((3, self.n)) if block is None else self._selector(block)
+
     def _initial_covariance(self) -> np.ndarray:
         c = self.cfg
         var = [c.position_m**2] * 3 + [c.velocity_m_s**2] * 3
         var += [max(c.attitude_rad, 0.01) ** 2] * 3 + [max(c.gyro_rad_s, 0.05) ** 2] * 3
         if c.biases:
             var += [(20 * c.gyro_bias_rad_s) ** 2] * 3 + [(20 * c.accel_bias_m_s2) ** 2] * 3
+        if self._bv is not None:  # at rest the offset is small: a second's random walk
+            var += [c.velocity_bias_m_s**2] * 3
         return np.diag(var)
 
     # -- intake -----------------------------------------------------------------------
@@ -284,6 +302,8 @@ class Ekf:
         if c.biases:
             q[BG] = c.gyro_bias_rad_s**2
             q[BA] = c.accel_bias_m_s2**2
+        if self._bv is not None:
+            q[self._bv] = c.velocity_bias_m_s**2
         return np.diag(q * dt)
 
     def _fuse(self, sample) -> None:

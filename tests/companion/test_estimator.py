@@ -173,3 +173,33 @@ def test_a_gap_beyond_the_bound_ends_the_estimate_until_attitude_and_position_re
             ekf.push(s)
         last = ekf.estimate(att.t_s)
     assert last is None and ekf.counters.gap_resets == 1
+
+
+def _velocity_offset(frames, amplitude_m_s=0.4, w_rad_s=0.3):
+    """The published velocity off from the velocity the published position moves with by
+    a slow offset (PX4 SIH's LOCAL_POSITION_NED: 0.36 m/s RMS east for seconds at a time),
+    the position itself right."""
+    out = []
+    for truth_t, samples, att, eta_m in frames:
+        shifted = []
+        for s in samples:
+            if isinstance(s, PositionSample):
+                offset = amplitude_m_s * np.array([0.5, 1.0, 0.0]) * np.sin(w_rad_s * s.t_s)
+                s = dataclasses.replace(s, velocity_m_s=s.velocity_m_s + offset)
+            shifted.append(s)
+        out.append((truth_t, shifted, att, eta_m))
+    return out
+
+
+def test_an_offset_in_the_published_velocity_is_estimated_from_the_position():
+    noise = dict(attitude=0.005, gyro=0.005, position=0.02, velocity=0.02, accel=0.05)
+    frames = _velocity_offset(streams(40.0, noise, seed=3))
+    errors = {}
+    for density in (0.0, EstimatorConfig().velocity_bias_m_s):
+        ekf = Ekf(EstimatorConfig(velocity_bias_m_s=density))
+        _, _, errors[density], raw = fly_filter(frames, ekf, skip_s=10.0)
+        assert sum(ekf.counters.gated.values()) < 0.05 * sum(ekf.counters.fused.values())
+    without, with_bias = errors.values()
+    assert raw > 0.15  # the offset is there in what is measured
+    assert without > 0.6 * raw  # without b_v the filter believes the published velocity
+    assert with_bias < 0.25 * raw, errors  # with it, the velocity comes from the position
