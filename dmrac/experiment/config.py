@@ -26,11 +26,14 @@ DEFAULT_CONFIG = Path(__file__).with_name("paper.toml")
 @dataclass(frozen=True)
 class Role:
     """One controller of the study: the companion's controller name, its configuration,
-    adaptive overrides, and whether it flies the retention circle frozen."""
+    adaptive overrides, the adaptive element's input in the position configuration
+    (``controller.position_input``; None: the configuration's default, the tracking
+    error), and whether it flies the retention circle frozen."""
 
     controller: str
     configuration: str = "attitude"
     label: str | None = None
+    position_input: tuple[str, ...] | None = None
     frozen: bool = False
 
 
@@ -44,7 +47,14 @@ CONTROLLERS: dict[str, Role] = {
     "gpmrac": Role("gpmrac"),
     "dmrac": Role("dmrac", label="model_error"),
     "dmrac_dmrgen": Role("dmrac", label="dmrgen"),
-    "dmrac_position": Role("dmrac", configuration="position", label="model_error"),
+    # the DNN sees the velocity besides the error: the translational Delta of a vehicle
+    # nobody tuned for is mostly drag, a function of v (PX4 SIH: 5x the NOMINAL's)
+    "dmrac_position": Role(
+        "dmrac",
+        configuration="position",
+        label="model_error",
+        position_input=("velocity", "position_error", "velocity_error"),
+    ),
     "dmrac_frozen_circle": Role("dmrac", frozen=True),
 }
 #: like-for-like comparisons outside the study, flown only when ``--controllers`` names
@@ -123,9 +133,12 @@ class ExperimentConfig(Sections):
         adaptive: dict[str, Any] = {"frozen": role.frozen, "network": {"seed": seed}}
         if role.label is not None:
             adaptive["label"] = role.label
+        controller: dict[str, Any] = {"name": role.controller, "configuration": role.configuration}
+        if role.position_input is not None:
+            controller["position_input"] = list(role.position_input)
         run = {
             "trajectory": {**trajectory, "laps": laps},
-            "controller": {"name": role.controller, "configuration": role.configuration},
+            "controller": controller,
             "adaptive": adaptive,
         }
         variant_cfg = merge(

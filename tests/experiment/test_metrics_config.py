@@ -93,6 +93,12 @@ def test_supplementary_baselines_fly_the_position_configuration_on_request():
     names = cfg.controllers(["gpmrac_position", "dmrac_position", "mrac_position"], ["tuned"])
     assert names == ["dmrac_position", "mrac_position", "gpmrac_position"]
     specs = {s.controller: s for s in cfg.specs(Path("/tmp/x"), 1, 150.0, ["tuned"], names)}
+    # DMRAC's network also sees the velocity (drag); MRAC's RBF grid is over the error
+    assert specs["dmrac_position"].companion["controller"]["position_input"] == [
+        "velocity",
+        "position_error",
+        "velocity_error",
+    ]
     for name, controller in (("mrac_position", "mrac"), ("gpmrac_position", "gpmrac")):
         assert specs[name].companion["controller"] == {
             "name": controller,
