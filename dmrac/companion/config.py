@@ -451,7 +451,9 @@ class EstimatorConfig(Section):
     ``accel_bias_m_s2`` per sqrt(s) drive the biases (estimated when ``biases``);
     ``velocity_bias_m_s`` [m/s per sqrt(s)] drives the offset of the published velocity
     from the one its position moves with (0: none, the velocity is taken as it comes; PX4
-    SIH's was 0.36 m/s RMS off SIH's truth while its position was within 0.2 m).
+    SIH's was 0.36 m/s RMS off SIH's truth while its position was within 0.2 m);
+    ``accel_spike_m_s2``: an accelerometer sample that far from the one held is a spike
+    (a touchdown's impact), not held as the prediction's input (for at most 3 in a row).
     ``gate_probability``: chi-square quantile above which an innovation is rejected;
     after ``max_rejections`` in a row from one sensor its states are re-opened (the
     covariance reset) and the next measurement is taken, counted as a reset.
@@ -472,6 +474,7 @@ class EstimatorConfig(Section):
     gyro_bias_rad_s: float = _noise(1e-3, "rad/s/sqrt(s)")
     accel_bias_m_s2: float = _noise(1e-2, "m/s^2/sqrt(s)")
     velocity_bias_m_s: float = param(0.1, lo=0.0, hi=1e3, unit="m/s/sqrt(s)")
+    accel_spike_m_s2: float = param(30.0, lo=1.0, hi=1e4, unit="m/s^2")
     biases: bool = param(True)
     gate_probability: float = param(0.9999, lo=0.5, hi=1.0 - 1e-12)
     max_rejections: int = param(25, integer=True, lo=1, hi=100000)

@@ -27,6 +27,12 @@ Measurements:
   position   z = [p, v (+ b_v)]
 Gate:        innovation y, S = H P H^T + R; reject if y^T S^-1 y > chi2_k^-1(P_gate)
              (counted per sensor); non-finite measurements are rejected before that.
+             An accelerometer sample that differs from the last one held by more than
+             ``accel_spike_m_s2`` is not held (counted as ``accel`` gated), up to
+             ACCEL_SPIKE_MAX_SAMPLES in a row: the input is held until the next sample,
+             so one 20 ms sample of a touchdown's impact (PX4 SIH: -72 and -123 m/s^2)
+             was 1.2-2.3 m/s of velocity the estimate then carried, and the position
+             was gated until the filter reset.
 
 Measurements are queued and fused in timestamp order when :meth:`Ekf.estimate` is called
 (on each frame); one older than the filter's time is dropped and counted as late. Euler
@@ -69,7 +75,10 @@ P, V, E, W, BG, BA = (
 _N_BASE, _N_IMU_BIASES, _N_VELOCITY_BIAS = 12, 6, 3
 MAX_STEP_S = 0.02
 _EYE3 = np.eye(3)
-SENSORS = ("attitude", "gyro", "position")
+SENSORS = ("attitude", "gyro", "position", "accel")
+#: an accelerometer spike is not held for longer than this many samples in a row: a change
+#: that lasts is the vehicle's, and the prediction takes it
+ACCEL_SPIKE_MAX_SAMPLES = 3
 #: the measurements without which the estimate is no estimate (their gaps are bounded)
 _NEEDED = ("attitude", "position")
 
@@ -314,7 +323,7 @@ class Ekf:
                     sample.t_s - self._last_imu_t
                 )
             self._last_imu_t = sample.t_s
-            self.kf.accel_input = sample.accel_m_s2.copy()
+            self._hold_accel(sample.accel_m_s2)
             self._update("gyro", sample.gyro_rad_s)
         elif isinstance(sample, AttitudeSample):
             z = np.array(rot.quaternion_to_euler(sample.q_wxyz / np.linalg.norm(sample.q_wxyz)))
@@ -323,6 +332,17 @@ class Ekf:
                 self._update("gyro", sample.rates_rad_s)
         else:
             self._update("position", np.concatenate([sample.position_m, sample.velocity_m_s]))
+
+    def _hold_accel(self, f: np.ndarray) -> None:
+        """The prediction's input from this sample on, unless it is a spike."""
+        jump = float(np.linalg.norm(f - self.kf.accel_input))
+        if jump > self.cfg.accel_spike_m_s2 and self._rejections["accel"] < ACCEL_SPIKE_MAX_SAMPLES:
+            self.counters.gated["accel"] += 1
+            self._rejections["accel"] += 1
+            return
+        self._rejections["accel"] = 0
+        self.kf.accel_input = f.copy()
+        self.counters.fused["accel"] += 1
 
     def _update(self, sensor: str, z: np.ndarray) -> None:
         kf = self.kf

@@ -10,7 +10,7 @@ import pytest
 from dmrac import rotations as rot
 from dmrac.companion.config import EstimatorConfig
 from dmrac.companion.estimator import Ekf
-from dmrac.companion.telemetry import AttitudeSample, PositionSample
+from dmrac.companion.telemetry import AttitudeSample, ImuSample, PositionSample
 from tests.companion.synthetic import streams
 
 PAPER_STD = 0.1  # variance 0.01 on attitude, rates, position, velocity
@@ -203,3 +203,31 @@ def test_an_offset_in_the_published_velocity_is_estimated_from_the_position():
     assert raw > 0.15  # the offset is there in what is measured
     assert without > 0.6 * raw  # without b_v the filter believes the published velocity
     assert with_bias < 0.25 * raw, errors  # with it, the velocity comes from the position
+
+
+def _impact(frames, at_s=20.0, accel_m_s2=(0.0, 0.0, -100.0)):
+    """One accelerometer sample of a touchdown's impact (PX4 SIH: -72 and -123 m/s^2 in z,
+    one 20 ms sample), the rest of the streams unchanged."""
+    out, done = [], False
+    for truth_t, samples, att, eta_m in frames:
+        shifted = []
+        for s in samples:
+            if not done and isinstance(s, ImuSample) and s.t_s >= at_s:
+                s = dataclasses.replace(s, accel_m_s2=s.accel_m_s2 + np.array(accel_m_s2))
+                done = True
+            shifted.append(s)
+        out.append((truth_t, shifted, att, eta_m))
+    return out
+
+
+def test_one_accelerometer_spike_is_not_held_as_the_input():
+    noise = dict(attitude=0.005, gyro=0.005, position=0.02, velocity=0.02, accel=0.05)
+    frames = _impact(streams(30.0, noise, seed=4, imu_hz=50, frame_hz=50))
+    held = Ekf(EstimatorConfig(accel_spike_m_s2=1e4))  # every sample held
+    fly_filter(frames, held)
+    assert held.counters.gated["position"] > 0  # 2 m/s the estimate did not have
+    ekf = Ekf(EstimatorConfig())
+    _, _, e_vel, _ = fly_filter(frames, ekf)
+    assert ekf.counters.gated["accel"] == 1
+    assert ekf.counters.gated["position"] == 0 and ekf.counters.resets == 0
+    assert e_vel < 0.05
