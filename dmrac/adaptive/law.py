@@ -65,12 +65,16 @@ class AdaptiveLaw:
         self.eps = eps
         self.normalize = normalize
 
+    def _gamma(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Gamma's diagonal, one entry per feature."""
+        return self.Gamma if self.Gamma.ndim else np.full(shape, float(self.Gamma))
+
     def step(self, W: np.ndarray, phi: np.ndarray, e: np.ndarray, dt: float) -> np.ndarray:
         """W after one control step of ``dt`` [s] (a new array; W is not modified).
 
         A non-finite update (a NaN error or features, an overflow) is refused: W itself is
         returned, so the weights stay finite whatever the inputs."""
-        gamma = self.Gamma if self.Gamma.ndim else np.full(phi.shape, float(self.Gamma))
+        gamma = self._gamma(phi.shape)
         w_max = np.inf if self.w_max is None else self.w_max
         return _euler_step(W, phi, e, self.PB, gamma, w_max, self.eps, self.normalize, dt)
 
@@ -80,7 +84,7 @@ class AdaptiveLaw:
         """W after ``dt`` [s] of the composite term for label ``y`` (m) at features
         ``phi_y`` (k), gain ``k_c`` [-] (a new array); projected onto the ball like the
         law, and refused (W itself) when not finite."""
-        gamma = self.Gamma if self.Gamma.ndim else np.full(phi_y.shape, float(self.Gamma))
+        gamma = self._gamma(phi_y.shape)
         step = np.outer(gamma * phi_y, W.T @ phi_y - y) * (k_c * dt / (1.0 + phi_y @ phi_y))
         W_next = W - step
         if self.w_max is not None:

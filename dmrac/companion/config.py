@@ -450,8 +450,7 @@ class EstimatorConfig(Section):
     ``angular_accel_rad_s2`` drives the body rates, ``gyro_bias_rad_s`` /
     ``accel_bias_m_s2`` per sqrt(s) drive the biases (estimated when ``biases``);
     ``velocity_bias_m_s`` [m/s per sqrt(s)] drives the offset of the published velocity
-    from the one its position moves with (0: none, the velocity is taken as it comes; PX4
-    SIH's was 0.36 m/s RMS off SIH's truth while its position was within 0.2 m);
+    from the one its position moves with (0: none, the velocity is taken as it comes);
     ``accel_spike_m_s2``: an accelerometer sample that far from the one held is a spike
     (a touchdown's impact), not held as the prediction's input (for at most 3 in a row).
     ``gate_probability``: chi-square quantile above which an innovation is rejected;

@@ -10,10 +10,10 @@ Symbols (world NED, body FRD, SI):
   omega      body rates [rad/s] (a random walk driven by angular acceleration)
   b_g, b_a   gyro [rad/s] and accelerometer [m/s^2] biases (random walks)
   b_v        offset of the autopilot's published velocity from the velocity its published
-             position moves with [m/s] (a random walk): PX4 SIH's LOCAL_POSITION_NED
-             velocity was off from SIH's truth by 0.36 m/s RMS for seconds at a time while
-             its position stayed within 0.2 m, so the position alone says what v is at low
-             frequency and the published velocity adds the fast part
+             position moves with [m/s] (a random walk): an autopilot's estimator can be
+             off in its velocity for seconds while its position is right (PX4 SIH,
+             docs/results.md), so the position says what v is at low frequency and the
+             published velocity adds the fast part
   f_m        measured specific force (the prediction's input, held between IMU samples)
   g e3       gravity along NED down
 Process:     p' = v,  v' = R(eta) (f_m - b_a) + g e3,  eta' = T(eta) omega,  omega' = 0,
@@ -30,9 +30,9 @@ Gate:        innovation y, S = H P H^T + R; reject if y^T S^-1 y > chi2_k^-1(P_g
              An accelerometer sample that differs from the last one held by more than
              ``accel_spike_m_s2`` is not held (counted as ``accel`` gated), up to
              ACCEL_SPIKE_MAX_SAMPLES in a row: the input is held until the next sample,
-             so one 20 ms sample of a touchdown's impact (PX4 SIH: -72 and -123 m/s^2)
-             was 1.2-2.3 m/s of velocity the estimate then carried, and the position
-             was gated until the filter reset.
+             so one sample of a touchdown's impact would put its whole interval's worth
+             of velocity into the estimate, and the position would be gated until the
+             filter reset.
 
 Measurements are queued and fused in timestamp order when :meth:`Ekf.estimate` is called
 (on each frame); one older than the filter's time is dropped and counted as late. Euler
