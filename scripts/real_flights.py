@@ -2,11 +2,12 @@
 
     .venv/bin/python scripts/real_flights.py OUT_DIR [--families px4,ardupilot]
         [--backends pymavlink,mavsdk] [--controllers baseline,dmrac_position]
+        [--trajectories circle]
 
 For each autopilot found (``dmrac autopilot list``) one fresh instance flies every backend x
-controller in turn (``dmrac fly --trajectory circle``, the default 2 m circle), each flight a
-subprocess of its own; the table printed (markdown) is each flight's outcome and the RMS
-position error from summary.json, which on a real autopilot is measured against the
+controller x trajectory in turn (``dmrac fly --trajectory NAME``; by default the 2 m circle),
+each flight a subprocess of its own; the table printed (markdown) is each flight's outcome
+and the RMS position error from summary.json, which on a real autopilot is measured against the
 autopilot's own estimate (there is no truth on the wire). Every flight's run directory
 stays under OUT_DIR.
 """
@@ -29,8 +30,8 @@ from dmrac.realsitl.launch import start_ardupilot, start_px4
 SETTLE_S = 2.0
 
 
-def fly(out: Path, port: int, backend: str, controller: str) -> dict:
-    run_dir = out / f"{backend}-{controller}"
+def fly(out: Path, port: int, backend: str, controller: str, trajectory: str) -> dict:
+    run_dir = out / f"{backend}-{controller}-{trajectory}"
     cmd = [
         sys.executable,
         "-m",
@@ -43,7 +44,7 @@ def fly(out: Path, port: int, backend: str, controller: str) -> dict:
         "--controller",
         controller,
         "--trajectory",
-        "circle",
+        trajectory,
         "--out",
         str(run_dir),
     ]
@@ -67,6 +68,7 @@ def main() -> int:
     parser.add_argument("--families", default="px4,ardupilot")
     parser.add_argument("--backends", default="pymavlink,mavsdk")
     parser.add_argument("--controllers", default="baseline,dmrac_position")
+    parser.add_argument("--trajectories", default="circle")
     args = parser.parse_args()
     finders = {"px4": (find_px4, start_px4), "ardupilot": (find_ardupilot, start_ardupilot)}
     rows = []
@@ -81,16 +83,21 @@ def main() -> int:
             time.sleep(SETTLE_S)
             for backend in args.backends.split(","):
                 for controller in args.controllers.split(","):
-                    got = fly(args.out / family, port, backend, controller)
-                    rows.append((family, backend, controller, got))
-                    print(family, backend, controller, got, flush=True)
+                    for trajectory in args.trajectories.split(","):
+                        got = fly(args.out / family, port, backend, controller, trajectory)
+                        rows.append((family, backend, controller, trajectory, got))
+                        print(family, backend, controller, trajectory, got, flush=True)
         finally:
             autopilot.stop()
-    print("\n| autopilot | backend | controller | outcome | RMS [m] | max [m] | wall [s] |")
-    print("|---|---|---|---|---|---|---|")
-    for family, backend, controller, got in rows:
+    columns = (
+        "autopilot | backend | controller | trajectory | outcome | RMS [m] | max [m] | wall [s]"
+    )
+    print(f"\n| {columns} |")
+    print("|---|---|---|---|---|---|---|---|")
+    for family, backend, controller, trajectory, got in rows:
         print(
-            f"| {family} | {backend} | {controller} | {got['outcome']} | {got['rms_m']:.3f} "
+            f"| {family} | {backend} | {controller} | {trajectory} | {got['outcome']} "
+            f"| {got['rms_m']:.3f} "
             f"| {got['max_m']:.3f} | {got['wall_s']:.0f} |"
         )
     return 0 if all(g["outcome"] == "completed" for *_, g in rows) else 1
