@@ -25,6 +25,7 @@ at once rather than relying on that timeout. Hover thrust MOT_THST_HOVER.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -101,15 +102,18 @@ class GuidedThrust:
     thrust meaning (GUID_OPTIONS bit 3): it divides the field by cos(tilt) itself, so the
     field is the collective times cos(tilt). ``climb_rate``: ArduPilot's default meaning,
     0.5 + 0.5 w / W with the requested climb rate w [m/s, up] and W = WPNAV_SPEED_UP above,
-    WPNAV_SPEED_DN below; w follows the reference's vertical velocity plus
-    ``k_z_1_s`` times its height error, and a zero collective (idle, the end of a
-    touchdown) asks for the full descent rate (stay on the ground).
+    WPNAV_SPEED_DN below; w is the reference's climb rate plus a correction of the height
+    error (:func:`sqrt_correction` with ``k_z_1_s`` and ``accel_z_m_s2``, WPNAV_ACCEL_Z: the
+    rate at which ArduCopter changes the climb rate it follows, so a larger correction would
+    overshoot), and a zero collective (idle, the end of a touchdown) asks for the full
+    descent rate (stay on the ground).
     """
 
     meaning: str  # collective | boosted | climb_rate
     speed_up_m_s: float = 2.5
     speed_down_m_s: float = 1.5
-    k_z_1_s: float = 2.0
+    accel_z_m_s2: float = 1.0
+    k_z_1_s: float = 1.0
 
     def field(
         self,
@@ -126,9 +130,20 @@ class GuidedThrust:
             return thrust * (1.0 if q_wxyz is None else _cos_tilt(q_wxyz))
         if thrust <= 0.0:
             return 0.0
-        w = ref_climb_m_s + self.k_z_1_s * height_error_m
+        w = ref_climb_m_s + sqrt_correction(height_error_m, self.k_z_1_s, self.accel_z_m_s2)
         scale = self.speed_up_m_s if w >= 0.0 else self.speed_down_m_s
         return min(1.0, max(0.0, 0.5 + 0.5 * w / scale))
+
+
+def sqrt_correction(error_m: float, gain_1_s: float, accel_m_s2: float) -> float:
+    """The rate [m/s] that closes ``error_m``: ``gain_1_s`` times the error within
+    accel / gain^2 of the target, beyond it the speed from which ``accel_m_s2`` stops at the
+    target, sqrt(2 accel (|error| - accel / (2 gain^2))) (continuous at the joint). A vehicle
+    that follows it never needs more than ``accel_m_s2`` to do so."""
+    linear_m = accel_m_s2 / gain_1_s**2
+    if abs(error_m) <= linear_m:
+        return gain_1_s * error_m
+    return math.copysign(math.sqrt(2.0 * accel_m_s2 * (abs(error_m) - 0.5 * linear_m)), error_m)
 
 
 def _cos_tilt(q_wxyz: np.ndarray) -> float:
@@ -270,7 +285,13 @@ class ArduCopterProfile(AutopilotProfile):
     fault_mode = Mode.HOLD
     params_bytewise = False
     takes_off_itself = True
-    flight_params = ("GUID_TIMEOUT", "GUID_OPTIONS", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN")
+    flight_params = (
+        "GUID_TIMEOUT",
+        "GUID_OPTIONS",
+        "WPNAV_SPEED_UP",
+        "WPNAV_SPEED_DN",
+        "WPNAV_ACCEL_Z",
+    )
     # a TIMESYNC request every 10 s (GCS_MAVLINK's timesync, before anything is asked for)
     own_streams = {**AutopilotProfile.own_streams, mavlink2.MAVLINK_MSG_ID_TIMESYNC: 0.1}
     # MAVSDK names ArduCopter's GUIDED "GUIDED" (newer) or "OFFBOARD" (older releases)
@@ -305,11 +326,12 @@ class ArduCopterProfile(AutopilotProfile):
         options = int(params.get("GUID_OPTIONS", 0.0))
         if options & GUID_OPTION_THRUST_AS_THRUST:
             return GuidedThrust("boosted")
-        # WPNAV_SPEED_UP / _DN are in cm/s
+        # WPNAV_SPEED_UP / _DN are in cm/s, WPNAV_ACCEL_Z in cm/s^2
         return GuidedThrust(
             "climb_rate",
             speed_up_m_s=params.get("WPNAV_SPEED_UP", 250.0) / 100.0,
             speed_down_m_s=params.get("WPNAV_SPEED_DN", 150.0) / 100.0,
+            accel_z_m_s2=params.get("WPNAV_ACCEL_Z", 100.0) / 100.0,
         )
 
 

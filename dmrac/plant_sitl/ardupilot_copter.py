@@ -89,7 +89,6 @@ RTL_ALT_MIN_M = 0.3
 MIN_CONE_SLOPE = 0.5  # RTL_MIN_CONE_SLOPE
 QUAT_UNIT_TOLERANCE = 1e-3  # Quaternion::is_unit_length
 MAX_SANE_VEL_M_S = 1e3  # sane_vel_or_acc_vector
-WPNAV_ACCEL_Z_M_S2 = 1.0  # WPNAV_ACCEL_Z 100 cm/s^2: vertical speed-up / slow-down
 WPNAV_ACCEL_M_S2 = 2.5  # WPNAV_ACCEL 250 cm/s^2: horizontal
 POS_Z_ERROR_MAX_M = 0.25  # the climb-rate controller's altitude target stays this close
 
@@ -349,7 +348,7 @@ class CopterModes(AutopilotCore):
         speed = self.p("WPNAV_SPEED_UP") * CM
         self._sub = _TAKEOFF
         self._plan = nav.vertical_leg(
-            here, goal_z, speed, self.time_s, self.yaw(), WPNAV_ACCEL_Z_M_S2
+            here, goal_z, speed, self.time_s, self.yaw(), self.p("WPNAV_ACCEL_Z") * CM
         )
         self._land_complete = False
         self._landed_since_s = None
@@ -586,7 +585,8 @@ class CopterModes(AutopilotCore):
             self._angle = (level, None, 0.0, False)
         q, rates, value, use_thrust = self._angle
         if not use_thrust:
-            step = WPNAV_ACCEL_Z_M_S2 * UPDATE_PERIOD_S  # the request is followed accel-limited
+            # the request is followed accel-limited
+            step = self.p("WPNAV_ACCEL_Z") * CM * UPDATE_PERIOD_S
             self._climb_cmd += min(max(value - self._climb_cmd, -step), step)
             z = float(self.position()[2])
             self._z_target -= self._climb_cmd * UPDATE_PERIOD_S
@@ -625,7 +625,9 @@ class CopterModes(AutopilotCore):
         self._rtl_z = self.home_ned[2] - target
         speed = self.p("WPNAV_SPEED_UP") * CM
         self._rtl_state = _CLIMB
-        self._plan = nav.vertical_leg(here, self._rtl_z, speed, t, yaw, WPNAV_ACCEL_Z_M_S2)
+        self._plan = nav.vertical_leg(
+            here, self._rtl_z, speed, t, yaw, self.p("WPNAV_ACCEL_Z") * CM
+        )
 
     def _rtl_cycle(self) -> None:
         here, t = self.position(), self.time_s

@@ -268,6 +268,14 @@ class ArdupilotConfig(_PersonalitySection):
     wpnav_speed_dn: float = param(
         150.0, lo=10.0, hi=500.0, unit="cm/s", source=ARDUCOPTER, doc="descent"
     )
+    wpnav_accel_z: float = param(
+        100.0,
+        lo=10.0,
+        hi=500.0,
+        unit="cm/s/s",
+        source=ARDUCOPTER,
+        doc="vertical speed-up / slow-down (take-off, RTL, a climb-rate request)",
+    )
     rtl_alt: int = param(
         1500,
         lo=30,

@@ -43,6 +43,7 @@ PARAMS = {
     "GUID_OPTIONS": 0.0,
     "WPNAV_SPEED_UP": 250.0,
     "WPNAV_SPEED_DN": 150.0,
+    "WPNAV_ACCEL_Z": 100.0,
 }
 BLOWN_AWAY_M = 10.0  # the "blown_away" event's jump [m]
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])

@@ -259,3 +259,23 @@ def test_a_vehicle_the_wind_blows_off_its_circle_has_diverged_and_lands(plant_li
     events = [e for _, e in record.result.events]
     assert any(e.startswith("diverged: position error over 5 m") for e in events), events[-5:]
     assert "requested LAND" in events
+
+
+def test_ardupilot_climb_rate_meaning_follows_a_climb_without_overshoot(plant_link):
+    """Under the climb-rate meaning ArduCopter changes the climb rate it follows at no more
+    than WPNAV_ACCEL_Z: a height correction proportional to the error alone overshot a 1 m
+    climb and descent (0.76 m here; on real ArduCopter 0.9 m on the default waypoints); the
+    square-root correction asks no faster a change than that."""
+    plant, cfg = plant_link(
+        autopilot="ardupilot",
+        trajectory__name="waypoints",
+        trajectory__waypoints_ned_m=((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 0.0)),
+        trajectory__speed_m_s=0.4,  # peak 0.94 m/s^2: within WPNAV_ACCEL_Z
+        controller__name="baseline",
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant))
+    s = record.summary
+    rms, worst = s["rms_position_error_m"], s["max_position_error_m"]
+    print(f"climb and descent: RMS {rms:.3f} m, max {worst:.3f} m")
+    assert s["outcome"] == "completed" and s["thrust_field"] == "climb_rate"
+    assert worst < 0.25

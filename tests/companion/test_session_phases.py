@@ -10,7 +10,13 @@ import pytest
 from dmrac.companion.config import CompanionConfig
 from dmrac.companion.inner_loop import FlightController
 from dmrac.companion.phases import Phase
-from dmrac.companion.profiles import ARDUPILOT, Mode, ProfileError, VehicleIdentity
+from dmrac.companion.profiles import (
+    ARDUPILOT,
+    Mode,
+    ProfileError,
+    VehicleIdentity,
+    sqrt_correction,
+)
 from dmrac.companion.session import Session, SessionError
 from dmrac.companion.trajectories import from_config
 from dmrac.protocols.mavlink import mavlink2
@@ -211,6 +217,24 @@ def test_ardupilot_enters_guided_before_arming_and_takes_off_by_itself():
     assert any(what == "takeoff" for what, _ in link.sent)
     assert ("mode", Mode.LAND) in link.sent  # ArduCopter's LAND mode lands it
     assert session.thrust.meaning == "climb_rate"  # GUID_OPTIONS 0: the default meaning
+    assert session.thrust.accel_z_m_s2 == 1.0  # WPNAV_ACCEL_Z 100 cm/s^2
+
+
+@pytest.mark.parametrize("gain_1_s, accel_m_s2", [(1.0, 1.0), (2.0, 1.0), (1.0, 2.5)])
+def test_sqrt_correction_is_linear_near_the_target_and_stoppable_beyond(gain_1_s, accel_m_s2):
+    joint_m = accel_m_s2 / gain_1_s**2
+    assert sqrt_correction(0.5 * joint_m, gain_1_s, accel_m_s2) == pytest.approx(
+        0.5 * joint_m * gain_1_s
+    )
+    for error_m in (joint_m * 1.000001, 2.0 * joint_m, 10.0):
+        rate = sqrt_correction(error_m, gain_1_s, accel_m_s2)
+        assert rate == -sqrt_correction(-error_m, gain_1_s, accel_m_s2)
+        assert 0.0 < rate <= gain_1_s * error_m  # never more than the linear law asks
+        # braking from this rate at accel_m_s2 stops within the error (with the joint's half)
+        assert rate**2 / (2.0 * accel_m_s2) == pytest.approx(error_m - 0.5 * joint_m)
+    assert sqrt_correction(joint_m * 1.000001, gain_1_s, accel_m_s2) == pytest.approx(
+        gain_1_s * joint_m, rel=1e-5
+    )  # continuous at the joint
 
 
 def test_ardupilot_take_off_that_never_climbs_is_not_airborne():

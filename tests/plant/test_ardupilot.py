@@ -365,6 +365,7 @@ def test_parameters_have_ardupilots_names_types_and_encoding(plant, client):
         "LAND_SPEED": (types.MAV_PARAM_TYPE_INT16, 50.0),
         "WPNAV_SPEED_UP": (types.MAV_PARAM_TYPE_REAL32, 250.0),
         "WPNAV_SPEED_DN": (types.MAV_PARAM_TYPE_REAL32, 150.0),
+        "WPNAV_ACCEL_Z": (types.MAV_PARAM_TYPE_REAL32, 100.0),
         "MAV_GCS_SYSID": (types.MAV_PARAM_TYPE_INT16, 255.0),
         "FS_GCS_ENABLE": (types.MAV_PARAM_TYPE_INT8, 0.0),
         "RTL_ALT": (types.MAV_PARAM_TYPE_INT32, 1500.0),
