@@ -23,6 +23,9 @@ import pytest
 
 import dmrac
 
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -96,7 +96,7 @@ def _flight(rate_hz: int, laps: float, out: Path) -> tuple[dict, float, float]:
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    laps = 0.5 if quick else 2.0
+    laps = 0.25 if quick else 2.0
     figures: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)

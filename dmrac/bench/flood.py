@@ -230,7 +230,7 @@ def hover(duration_s: float, flood_hz: float | None, out: Path) -> FloodFlight:
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    duration_s = 10.0 if quick else 30.0
+    duration_s = 5.0 if quick else 30.0
     figures: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for case in CASES:

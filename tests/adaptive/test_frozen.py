@@ -24,6 +24,9 @@ from dmrac.adaptive.controllers import make_controller
 from dmrac.adaptive.frozen import load_frozen
 from tests.adaptive.wing_rock import DT, PLANT, config, fly, step_commands
 
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 INPUTS = {"configuration": "attitude", "position_input": None}
 
 

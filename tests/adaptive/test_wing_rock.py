@@ -27,6 +27,9 @@ from tests.adaptive.wing_rock import (
     run,
 )
 
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = pytest.mark.xdist_group(__name__)
+
 SINUSOID = sinusoid_commands(30.0, DT, amplitude=0.6, period_s=10.0)
 
 _CASES = {

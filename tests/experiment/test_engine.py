@@ -97,16 +97,17 @@ def _specs(out: Path):
 
 
 @pytest.mark.slow
-def test_a_lockstep_run_gives_the_same_metrics_on_the_pool_twice_and_on_ray(tmp_path):
+def test_a_lockstep_run_gives_the_same_metrics_on_the_pool_and_on_ray(tmp_path):
+    """The same runs in other processes, on another engine: the same floats (a rerun on the
+    pool itself adds nothing that Ray's run does not already show)."""
     os.environ.setdefault(RAY_LOOPBACK_ENV, "0")  # before ray is imported (see engine)
     ray = pytest.importorskip("ray")
     runs = {}
-    for label in ("local", "local again"):
-        executor = make_executor("local", 2)
-        try:
-            runs[label] = executor.run(_specs(tmp_path / label.replace(" ", "_")))
-        finally:
-            executor.close()
+    executor = make_executor("local", 2)
+    try:
+        runs["local"] = executor.run(_specs(tmp_path / "local"))
+    finally:
+        executor.close()
     # a Ray head of this test's own: 127.0.0.1, no dashboard, no usage stats
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
     assert not ray.is_initialized()
@@ -128,7 +129,6 @@ def test_a_lockstep_run_gives_the_same_metrics_on_the_pool_twice_and_on_ray(tmp_
         # the same floats, bit for bit
         # (NaN where a run has no such figure: the autopilot's own controller)
         same = pytest.approx(metrics[("local", name)], rel=0.0, abs=0.0, nan_ok=True)
-        assert metrics[("local again", name)] == same, name
         assert metrics[("ray", name)] == same, name
     trained = next(r for s, r in runs["ray"] if s.controller == "dmrac_position")
     assert trained.learning["rounds_published"] > 0

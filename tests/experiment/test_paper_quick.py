@@ -15,7 +15,8 @@ from dmrac.metrics import STUDY_METRICS
 #: the better DMRAC configuration on this plant, measured (docs/results.md)
 BEST_DMRAC = ("tuned", "dmrac_position")
 #: 16 closed-loop runs (about 45 s here)
-pytestmark = pytest.mark.slow
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group(__name__)]
 
 
 @pytest.fixture(scope="module")

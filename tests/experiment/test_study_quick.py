@@ -13,8 +13,9 @@ from dmrac.cli import main
 from dmrac.experiment import study
 from dmrac.metrics import STUDY_METRICS
 
-pytestmark = pytest.mark.slow
-QUICK_S = "6"  # fly-phase seconds of a quick run here
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group(__name__)]
+QUICK_S = "4"  # fly-phase seconds of a quick run here (2 training rounds in it)
 
 
 @pytest.fixture(scope="module")

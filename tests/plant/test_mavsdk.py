@@ -55,7 +55,8 @@ POSITION_TOL_M = 0.3
 FLIGHT_BUDGET_S = 150.0  # the whole flight, every step's waits included
 HOME = (47.397742, 8.545594, 488.0)  # the plant's default home (PX4 SITL's), calm scenario
 #: one real-time flight of about a minute
-pytestmark = pytest.mark.slow
+#: one xdist worker runs this module, so its module-scoped fixture is set up once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group(__name__)]
 
 
 class StepFailed(AssertionError):
