@@ -2,14 +2,15 @@
 
     .venv/bin/python scripts/real_flights.py OUT_DIR [--families px4,ardupilot]
         [--backends pymavlink,mavsdk] [--controllers baseline,dmrac_position]
-        [--trajectories circle]
+        [--trajectories circle] [--param NAME=VALUE ...]
 
 For each autopilot found (``dmrac autopilot list``) one fresh instance flies every backend x
 controller x trajectory in turn (``dmrac fly --trajectory NAME``; by default the 2 m circle),
 each flight a subprocess of its own; the table printed (markdown) is each flight's outcome
 and the RMS position error from summary.json, which on a real autopilot is measured against the
 autopilot's own estimate (there is no truth on the wire). Every flight's run directory
-stays under OUT_DIR.
+stays under OUT_DIR. ``--param`` sets an autopilot parameter at boot (as ``dmrac autopilot run
+--param``): e.g. ``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER says.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 from dmrac.net import free_udp_port
 from dmrac.realsitl.builds import find_ardupilot, find_px4
+from dmrac.realsitl.cli import parse_params
 from dmrac.realsitl.launch import start_ardupilot, start_px4
 
 #: wall seconds an instance gets after start before the first flight (the session then waits
@@ -69,7 +71,9 @@ def main() -> int:
     parser.add_argument("--backends", default="pymavlink,mavsdk")
     parser.add_argument("--controllers", default="baseline,dmrac_position")
     parser.add_argument("--trajectories", default="circle")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     args = parser.parse_args()
+    params = parse_params(args.param)
     finders = {"px4": (find_px4, start_px4), "ardupilot": (find_ardupilot, start_ardupilot)}
     rows = []
     for family in args.families.split(","):
@@ -78,7 +82,7 @@ def main() -> int:
             print(f"{family}: NOT RUN (no build; dmrac autopilot build {family} SOURCE)")
             continue
         port = free_udp_port()
-        autopilot = start(args.out / family / "autopilot", companion_port=port)
+        autopilot = start(args.out / family / "autopilot", companion_port=port, params=params)
         try:
             time.sleep(SETTLE_S)
             for backend in args.backends.split(","):

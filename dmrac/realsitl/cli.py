@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _params(items: list[str]) -> dict[str, float]:
+def parse_params(items: list[str]) -> dict[str, float]:
+    """``NAME=NUMBER`` items (``--param``) as a dict; a malformed one is a UserError."""
     params = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
     start = start_px4 if args.family == "px4" else start_ardupilot
     ap = start(
-        args.out, companion_port=args.port, gcs_port=args.gcs_port, params=_params(args.param)
+        args.out, companion_port=args.port, gcs_port=args.gcs_port, params=parse_params(args.param)
     )
     print(
         f"dmrac autopilot: {args.family} running; its link sends to 127.0.0.1:{args.port} "
