@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/real_flights.py OUT_DIR [--families px4,ardupilot]
         [--backends pymavlink,mavsdk] [--controllers baseline,dmrac_position]
-        [--trajectories circle] [--param NAME=VALUE ...]
+        [--trajectories circle] [--param NAME=VALUE ...] [--ardupilot-model quad]
 
 For each autopilot found (``dmrac autopilot list``) one fresh instance flies every backend x
 controller x trajectory in turn (``dmrac fly --trajectory NAME``; by default the 2 m circle),
@@ -10,12 +10,14 @@ each flight a subprocess of its own; the table printed (markdown) is each flight
 and the RMS position error from summary.json, which on a real autopilot is measured against the
 autopilot's own estimate (there is no truth on the wire). Every flight's run directory
 stays under OUT_DIR. ``--param`` sets an autopilot parameter at boot (as ``dmrac autopilot run
---param``): e.g. ``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER says.
+--param``): e.g. ``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER
+says; ``--ardupilot-model hexa --param FRAME_CLASS=2`` an ArduCopter hexacopter.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import subprocess
 import sys
@@ -72,9 +74,11 @@ def main() -> int:
     parser.add_argument("--controllers", default="baseline,dmrac_position")
     parser.add_argument("--trajectories", default="circle")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--ardupilot-model", default="quad", help="ArduCopter SITL's model")
     args = parser.parse_args()
     params = parse_params(args.param)
-    finders = {"px4": (find_px4, start_px4), "ardupilot": (find_ardupilot, start_ardupilot)}
+    start_copter = functools.partial(start_ardupilot, model=args.ardupilot_model)
+    finders = {"px4": (find_px4, start_px4), "ardupilot": (find_ardupilot, start_copter)}
     rows = []
     for family in args.families.split(","):
         find, start = finders[family]

@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run.add_argument(
         "--param", action="append", default=[], metavar="NAME=VALUE", help="set at boot"
     )
+    run.add_argument(
+        "--model",
+        default=None,
+        help="ArduCopter SITL's vehicle model (default quad; e.g. hexa with FRAME_CLASS=2)",
+    )
 
 
 def parse_params(items: list[str]) -> dict[str, float]:
@@ -71,10 +76,19 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from dmrac.realsitl.launch import start_ardupilot, start_px4
 
-    start = start_px4 if args.family == "px4" else start_ardupilot
-    ap = start(
-        args.out, companion_port=args.port, gcs_port=args.gcs_port, params=parse_params(args.param)
-    )
+    params = parse_params(args.param)
+    if args.family == "px4":
+        if args.model is not None:
+            raise UserError(f"--model {args.model!r}: PX4 SIH's vehicle is set by SIH_* --param")
+        ap = start_px4(args.out, companion_port=args.port, gcs_port=args.gcs_port, params=params)
+    else:
+        ap = start_ardupilot(
+            args.out,
+            companion_port=args.port,
+            gcs_port=args.gcs_port,
+            params=params,
+            model=args.model or "quad",
+        )
     print(
         f"dmrac autopilot: {args.family} running; its link sends to 127.0.0.1:{args.port} "
         f"(log {ap.log_path}); Ctrl-C stops it",

@@ -219,8 +219,10 @@ def start_ardupilot(
     speedup: float = 1.0,
     home: tuple[float, float, float, float] = DEFAULT_HOME,
     build: ArduPilotBuild | None = None,
+    model: str = "quad",
 ) -> RunningAutopilot:
-    """ArduCopter SITL (``--model quad``) with its autotest defaults (plus ``params``);
+    """ArduCopter SITL (its built-in ``model``: quad, hexa, octa, ...) with its autotest
+    defaults (plus ``params``; another frame than a quad wants its FRAME_CLASS among them);
     SERIAL0 reaches ``companion_port``, SERIAL1 ``gcs_port``."""
     build = build or find_ardupilot()
     if build is None:
@@ -243,7 +245,7 @@ def start_ardupilot(
         defaults.append(str(extra))
     argv = [
         str(build.binary),
-        "--model", "quad",
+        "--model", model,
         "--speedup", f"{speedup:g}",
         "-I0",
         "--wipe",
