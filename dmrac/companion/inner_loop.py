@@ -96,6 +96,18 @@ class PositionCommand:
 Command = RateCommand | AttitudeCommand | PositionCommand
 
 
+def check_finite(cmd: Command) -> None:
+    """A command with a non-finite number in it is a FloatingPointError naming them."""
+    if isinstance(cmd, PositionCommand):
+        values = np.concatenate([cmd.position_m, cmd.velocity_m_s, cmd.accel_m_s2, [cmd.yaw_rad]])
+    else:
+        values = np.concatenate(
+            [cmd.rates_rad_s if isinstance(cmd, RateCommand) else cmd.q_wxyz, [cmd.thrust]]
+        )
+    if not np.all(np.isfinite(values)):
+        raise FloatingPointError(f"non-finite command {values.tolist()}")
+
+
 def _make_core(
     controller: ControllerConfig, A: np.ndarray, B: np.ndarray, adaptive_cfg, n_z: int | None = None
 ) -> BaselineController:

@@ -67,6 +67,7 @@ from dmrac.companion.inner_loop import (
     FlightController,
     PositionCommand,
     RateCommand,
+    check_finite,
 )
 from dmrac.companion.latency import LoopDelay, commanded_accel, predict
 from dmrac.companion.link import Link, SigningError
@@ -847,7 +848,7 @@ class Session:
             ref = self._reference(t + horizon_s)
         try:
             cmd = self.controller.step(nav, ref, dt)
-            _check_finite(cmd)
+            check_finite(cmd)
             self._last_cmd = cmd
             if isinstance(cmd, RateCommand):
                 self._in_flight.append((t + horizon_s, np.asarray(cmd.rates_rad_s, float)))
@@ -1003,14 +1004,3 @@ class _Then(Trajectory):
         if t_s < self.first.duration_s:
             return self.first.reference(t_s)
         return self.second.reference(t_s - self.first.duration_s)
-
-
-def _check_finite(cmd: Command) -> None:
-    if isinstance(cmd, PositionCommand):
-        values = np.concatenate([cmd.position_m, cmd.velocity_m_s, cmd.accel_m_s2, [cmd.yaw_rad]])
-    else:
-        values = np.concatenate(
-            [cmd.rates_rad_s if isinstance(cmd, RateCommand) else cmd.q_wxyz, [cmd.thrust]]
-        )
-    if not np.all(np.isfinite(values)):
-        raise FloatingPointError(f"non-finite command {values.tolist()}")

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 
 from dmrac.adaptive.controllers import BaselineController, DMRACController
-from dmrac.companion.config import CompanionConfig
+from dmrac.companion.config import CONTROLLERS, CompanionConfig
 from dmrac.companion.inner_loop import FlightController
+from dmrac.experiment.config import ROLES
 
 
 @pytest.mark.timeout(60)
@@ -187,3 +188,30 @@ def test_a_reference_that_starts_at_speed_is_no_uncertainty_in_the_labels():
     y_jump = labels[2][1]
     np.testing.assert_allclose(y_jump, -commands[1] - 0.5 * moving.accel_m_s2, atol=1e-9)
     assert np.abs(y_jump).max() < 1.0, y_jump  # not 1.26 / 0.02
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    "name", sorted(set(CONTROLLERS) | {n for n, role in ROLES.items() if not role.frozen})
+)
+def test_every_fly_controller_builds_and_steps_from_the_defaults(name: str) -> None:
+    """``dmrac fly --controller NAME`` with no config file: every controller name and study
+    role (a frozen one flies a checkpoint: ``--frozen``) builds its flight controller and
+    gives a finite command (mrac's default RBF grid once asked for 5^6 centres and refused
+    to start)."""
+    import argparse
+
+    from dmrac.companion.cli import resolve
+    from dmrac.companion.inner_loop import check_finite
+
+    args = argparse.Namespace(
+        config=None, connect=None, trajectory=None, controller=name, backend=None, out=None
+    )
+    cfg = resolve(args).with_values(adaptive__trainer={"lockstep": False})
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    try:
+        nav, ref = _nav((0.1, -0.1, -1.9)), _ref()
+        controller.reset(nav, ref)
+        check_finite(controller.step(nav, ref, cfg.adaptive.dt))
+    finally:
+        controller.close()
