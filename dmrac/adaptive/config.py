@@ -158,13 +158,12 @@ class RBFConfig(Section):
     """MRAC's fixed Gaussian RBF features: a grid of ``n_per_dim`` centres per state over
     ``[lower, upper]`` (units of x; scalar or per state), width ``sigma`` in the same units
     divided by the grid spacing (1.0: neighbours overlap at exp(-1/2)). The grid has
-    ``n_per_dim ** n`` centres: the quadrotor's inner loops have n = 6 states, so 3 (729
-    centres, the study's grid) is the default; 5 would be 15625, over the features' limit."""
+    ``n_per_dim ** n`` centres."""
 
     section: ClassVar[str] = "adaptive.rbf"
     lower: tuple[float, ...] = param((-2.0,), scalar=True, unit="units of x")
     upper: tuple[float, ...] = param((2.0,), scalar=True, unit="units of x")
-    n_per_dim: int = param(3, integer=True, lo=2)
+    n_per_dim: int = param(5, integer=True, lo=2)
     sigma: float = param(1.0, positive=True, unit="grid spacings")
 
 

@@ -517,9 +517,12 @@ class RecordConfig(Section):
 #: does not wait for the companion; flights against the lockstep plant turn it on
 #: (:data:`LOCKSTEP_PLANT`) so that a seeded run repeats.
 #: Yaw's reference model is slower (3 rad/s): its rate loop is (``vehicle``'s docstring).
+#: MRAC's grid is 3 per state: both configurations' inputs have 6 values, 3^6 = 729 centres
+#: (the study's grid; the core's 5 would be 15625, over the features' limit).
 ADAPTIVE_DEFAULTS: dict[str, Any] = {
     "reference": {"omega_n": [10.0, 10.0, 3.0], "zeta": [0.9]},
     "trainer": {"lockstep": False},
+    "rbf": {"n_per_dim": 3},
 }
 #: what a flight against the project's plant in lockstep adds to a config's tables
 LOCKSTEP_PLANT: dict[str, Any] = {"adaptive": {"trainer": {"lockstep": True}}}

@@ -10,7 +10,6 @@ from dmrac.adaptive.config import (
     BufferConfig,
     LawConfig,
     NetworkConfig,
-    RBFConfig,
     ReferenceConfig,
     TrainerConfig,
 )
@@ -43,7 +42,6 @@ def config(
         network=NetworkConfig(input_scale=(1.0, 2.0), seed=SEED),
         buffer=BufferConfig(zeta_tol=0.005),
         trainer=TrainerConfig(optimizer=optimizer, lr=lr),
-        rbf=changes.pop("rbf", RBFConfig(n_per_dim=5)),  # two states: a 5 x 5 grid
         **changes,
     )
 
