@@ -73,7 +73,13 @@ def main() -> int:
     parser.add_argument("--backends", default="pymavlink,mavsdk")
     parser.add_argument("--controllers", default="baseline,dmrac_position")
     parser.add_argument("--trajectories", default="circle")
-    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="an autopilot parameter at boot, for every family flown (name one family with it)",
+    )
     parser.add_argument("--ardupilot-model", default="quad", help="ArduCopter SITL's model")
     args = parser.parse_args()
     params = parse_params(args.param)
