@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import subprocess
 import sys
@@ -95,12 +96,13 @@ def main() -> int:
         autopilot = start(args.out / family / "autopilot", companion_port=port, params=params)
         try:
             time.sleep(SETTLE_S)
-            for backend in args.backends.split(","):
-                for controller in args.controllers.split(","):
-                    for trajectory in args.trajectories.split(","):
-                        got = fly(args.out / family, port, backend, controller, trajectory)
-                        rows.append((family, backend, controller, trajectory, got))
-                        print(family, backend, controller, trajectory, got, flush=True)
+            flights = itertools.product(
+                args.backends.split(","), args.controllers.split(","), args.trajectories.split(",")
+            )
+            for backend, controller, trajectory in flights:
+                got = fly(args.out / family, port, backend, controller, trajectory)
+                rows.append((family, backend, controller, trajectory, got))
+                print(family, backend, controller, trajectory, got, flush=True)
         finally:
             autopilot.stop()
     columns = (
@@ -114,7 +116,8 @@ def main() -> int:
             f"| {got['rms_m']:.3f} "
             f"| {got['max_m']:.3f} | {got['wall_s']:.0f} |"
         )
-    return 0 if all(g["outcome"] == "completed" for *_, g in rows) else 1
+    # nothing flown (no build found) is not a success
+    return 0 if rows and all(g["outcome"] == "completed" for *_, g in rows) else 1
 
 
 if __name__ == "__main__":
