@@ -3,6 +3,7 @@
     .venv/bin/python scripts/real_flights.py OUT_DIR [--families px4,ardupilot]
         [--backends pymavlink,mavsdk] [--controllers baseline,dmrac_position]
         [--trajectories circle] [--param NAME=VALUE ...] [--ardupilot-model quad]
+        [--config FILE]
 
 For each autopilot found (``dmrac autopilot list``) one fresh instance flies every backend x
 controller x trajectory in turn (``dmrac fly --trajectory NAME``; by default the 2 m circle),
@@ -11,7 +12,8 @@ and the RMS position error from summary.json, which on a real autopilot is measu
 autopilot's own estimate (there is no truth on the wire). Every flight's run directory
 stays under OUT_DIR. ``--param`` sets an autopilot parameter at boot (as ``dmrac autopilot run
 --param``): e.g. ``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER
-says; ``--ardupilot-model hexa --param FRAME_CLASS=2`` an ArduCopter hexacopter.
+says; ``--ardupilot-model hexa --param FRAME_CLASS=2`` an ArduCopter hexacopter. ``--config``
+gives every flight the companion's config file (``dmrac fly --config``).
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ from dmrac.realsitl.launch import start_ardupilot, start_px4
 SETTLE_S = 2.0
 
 
-def fly(out: Path, port: int, backend: str, controller: str, trajectory: str) -> dict:
+def fly(
+    out: Path, port: int, backend: str, controller: str, trajectory: str, config: Path | None
+) -> dict:
     run_dir = out / f"{backend}-{controller}-{trajectory}"
     cmd = [
         sys.executable,
@@ -52,6 +56,7 @@ def fly(out: Path, port: int, backend: str, controller: str, trajectory: str) ->
         trajectory,
         "--out",
         str(run_dir),
+        *(["--config", str(config)] if config is not None else []),
     ]
     started = time.monotonic()
     rc = subprocess.call(cmd, stdout=subprocess.DEVNULL)
@@ -82,6 +87,9 @@ def main() -> int:
         help="an autopilot parameter at boot, for every family flown (name one family with it)",
     )
     parser.add_argument("--ardupilot-model", default="quad", help="ArduCopter SITL's model")
+    parser.add_argument(
+        "--config", type=Path, help="the companion's TOML config file, for every flight"
+    )
     args = parser.parse_args()
     params = parse_params(args.param)
     start_copter = functools.partial(start_ardupilot, model=args.ardupilot_model)
@@ -100,7 +108,7 @@ def main() -> int:
                 args.backends.split(","), args.controllers.split(","), args.trajectories.split(",")
             )
             for backend, controller, trajectory in flights:
-                got = fly(args.out / family, port, backend, controller, trajectory)
+                got = fly(args.out / family, port, backend, controller, trajectory, args.config)
                 rows.append((family, backend, controller, trajectory, got))
                 print(family, backend, controller, trajectory, got, flush=True)
         finally:

@@ -519,10 +519,14 @@ class RecordConfig(Section):
 #: Yaw's reference model is slower (3 rad/s): its rate loop is (``vehicle``'s docstring).
 #: MRAC's grid is 3 per state: both configurations' inputs have 6 values, 3^6 = 729 centres
 #: (the study's grid; the core's 5 would be 15625, over the features' limit).
+#: GP-MRAC's label noise is 2.0 (rad/s^2 or m/s^2), not the core's 0.05: the labels difference
+#: telemetry at the control rate, and PX4 SIH's body rates differenced at 50 Hz scatter by
+#: 4-8 rad/s^2; at 0.05 the GP fitted that scatter and nu_ad swung at its +-10 bound.
 ADAPTIVE_DEFAULTS: dict[str, Any] = {
     "reference": {"omega_n": [10.0, 10.0, 3.0], "zeta": [0.9]},
     "trainer": {"lockstep": False},
     "rbf": {"n_per_dim": 3},
+    "gp": {"noise": 2.0},
 }
 #: what a flight against the project's plant in lockstep adds to a config's tables
 LOCKSTEP_PLANT: dict[str, Any] = {"adaptive": {"trainer": {"lockstep": True}}}

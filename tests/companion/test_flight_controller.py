@@ -215,3 +215,35 @@ def test_every_fly_controller_builds_and_steps_from_the_defaults(name: str) -> N
         check_finite(controller.step(nav, ref, cfg.adaptive.dt))
     finally:
         controller.close()
+
+
+@pytest.mark.timeout(60)
+def test_gpmrac_from_the_defaults_does_not_fit_the_scatter_of_differenced_rates():
+    """Attitude configuration, no config file: a vehicle hovering level whose telemetry body
+    rates scatter by 0.05 rad/s (what PX4 SIH's do, differenced at 50 Hz: about 4 rad/s^2 of
+    label scatter) has no model error to learn; GP-MRAC's nu_ad stays small. With the core's
+    label noise 0.05 it fitted the scatter and swung to its +-10 bound."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from dmrac.companion.trajectories import Reference
+
+    dt, rates_std = 0.02, 0.05
+    rng = np.random.default_rng(0)
+    cfg = CompanionConfig().with_values(
+        controller__name="gpmrac", controller__configuration="attitude"
+    )
+    controller = FlightController(cfg, cfg.vehicle.hover_thrust)
+    p0 = np.array([0.0, 0.0, -2.0])
+    still = Reference(p0, np.zeros(3), np.zeros(3), 0.0)
+    controller.reset(_nav(p0), still)
+    nu_ad = []
+    for i in range(500):  # 10 s
+        nav = replace(_nav(p0, dt * i), rates_rad_s=rng.normal(0.0, rates_std, 3))
+        controller.step(nav, still, dt)
+        nu_ad.append(controller.core.nu_ad.copy())
+    controller.close()
+    nu_ad = np.array(nu_ad)
+    assert controller.core.gp.size >= 5  # it learned from the labels, and they said nothing
+    assert np.sqrt(np.mean(nu_ad**2)) < 0.1, np.sqrt(np.mean(nu_ad**2, axis=0))
