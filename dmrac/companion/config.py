@@ -77,7 +77,11 @@ class VehicleConfig(Section):
     ``hover_thrust``: normalized collective that hovers the NOMINAL vehicle [0..1];
     ``hover_thrust_source``: ``autopilot`` (the profile's parameter, PX4's MPC_THR_HOVER or
     ArduPilot's MOT_THST_HOVER, read before arming; ``hover_thrust`` is the fallback when
-    the autopilot does not answer) or ``config`` (always ``hover_thrust``);
+    the autopilot does not answer), ``estimate`` (that value to start with, then estimated
+    in flight from the collective sent and the specific force measured,
+    :mod:`dmrac.companion.hover_thrust`, averaged over ``hover_thrust_time_constant_s``
+    [s]; only where the thrust field is a collective, not ArduPilot's climb rate) or
+    ``config`` (always ``hover_thrust``);
     ``rate_loop_time_constant_s``: the autopilot's body-rate loop as a first-order lag per
     axis (roll, pitch, yaw) [s] (one number: every axis);
     ``drag_per_mass_1_s``: linear drag / mass per body axis [1/s] (fuselage + rotor drag at
@@ -116,7 +120,8 @@ class VehicleConfig(Section):
 
     section: ClassVar[str] = "vehicle"
     hover_thrust: float = param(0.3502, lo=0.05, hi=0.95, source=NOMINAL_IRIS)
-    hover_thrust_source: str = param("autopilot", choices=("config", "autopilot"))
+    hover_thrust_source: str = param("estimate", choices=("config", "autopilot", "estimate"))
+    hover_thrust_time_constant_s: float = param(2.0, positive=True, hi=60.0, unit="s")
     rate_loop_time_constant_s: tuple[float, float, float] = param(
         (0.0525, 0.0525, 0.25),
         size=3,

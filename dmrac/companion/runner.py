@@ -127,6 +127,7 @@ def fly(
         "backend": cfg.link.backend,
         "autopilot": session.profile.name if session.profile is not None else None,
         "hover_thrust": session.hover_thrust,
+        "hover_thrust_flown": controller.hover_thrust,  # the estimate's last value, if any
         "thrust_field": session.thrust.meaning,
         "outcome": result.outcome,
         "fly_start_s": result.fly_start_s,

@@ -61,6 +61,7 @@ import numpy as np
 
 from dmrac.companion.config import CompanionConfig
 from dmrac.companion.estimator import Ekf, NavState
+from dmrac.companion.hover_thrust import HoverThrustEstimator
 from dmrac.companion.inner_loop import (
     AttitudeCommand,
     Command,
@@ -258,6 +259,7 @@ class Session:
         self._touchdown: tuple[float, float] | None = None  # (t [s], thrust) at its start
         self._handed_over = False  # the touchdown is the autopilot's LAND mode
         self._last_cmd: Command | None = None
+        self._hover_estimate: HoverThrustEstimator | None = None  # hover_thrust_source estimate
         self._ground_m = np.zeros(3)  # the take-off point, local NED
         self._t_prev: float | None = None
         self._ms_prev: int | None = None
@@ -557,7 +559,7 @@ class Session:
 
     def _wanted_params(self) -> tuple[str, ...]:
         names = self.profile.flight_params
-        if self.cfg.vehicle.hover_thrust_source == "autopilot":
+        if self.cfg.vehicle.hover_thrust_source != "config":
             names = (self.profile.hover_thrust_param, *names)
         return names
 
@@ -567,7 +569,7 @@ class Session:
         p = self.profile
         for name in missing:
             self._event(t, f"no PARAM_VALUE for {name}: flying without it")
-        if self.cfg.vehicle.hover_thrust_source == "autopilot":
+        if self.cfg.vehicle.hover_thrust_source != "config":
             value = self._params.get(p.hover_thrust_param)
             if value is not None and 0.0 < value < 1.0:
                 self.hover_thrust = value
@@ -594,7 +596,26 @@ class Session:
                 return False
         self.thrust = p.guided_thrust(self._params, want_thrust)
         self._event(t, f"thrust field: {self.thrust.meaning}")
+        self._hover_estimate = None
+        if self.cfg.vehicle.hover_thrust_source == "estimate":
+            if self.thrust.meaning == "climb_rate":
+                self._event(t, "hover thrust not estimated: the thrust field is a climb rate")
+            else:
+                tau_s = self.cfg.vehicle.hover_thrust_time_constant_s
+                self._hover_estimate = HoverThrustEstimator(self.hover_thrust, tau_s)
+                self._event(t, f"hover thrust estimated in flight from {self.hover_thrust:.4f}")
         return True
+
+    def _estimate_hover_thrust(self, nav: NavState, dt_s: float) -> None:
+        """Airborne in the climb or the fly phase: the last collective sent and the specific
+        force it made refine the hover thrust the controller maps with."""
+        est = self._hover_estimate
+        if est is None or self.phase not in (Phase.CLIMB, Phase.FLY) or self._last_cmd is None:
+            return
+        if self._ground_m[2] - nav.position_m[2] < AIRBORNE_HEIGHT_M:
+            return  # on or near the ground: the ground carries part of the weight
+        value = est.update(self._last_cmd.thrust, -float(nav.specific_force_m_s2[2]), dt_s)
+        self.controller.set_hover_thrust(value)
 
     def _stream(self, f: Frame) -> Command:
         """Stream ground setpoints for a while before the offboard mode is asked for."""
@@ -835,6 +856,7 @@ class Session:
             dt = self.cfg.adaptive.dt
             self._event(t, "controller restarted from the estimate")
         nav, ref = f.nav, self._ref
+        self._estimate_hover_thrust(nav, dt)
         horizon_s = self._delay.value_s if self._predicts else 0.0
         while len(self._in_flight) > 1 and self._in_flight[1][0] <= t:
             self._in_flight.popleft()  # superseded before now
@@ -967,6 +989,7 @@ class Session:
         )
         if self.thrust.meaning != "collective":
             row["sent_thrust"] = sent_thrust
+        row["hover_thrust"] = self.controller.hover_thrust
         err = math.nan
         if nav is not None and ref is not None:
             err = float(np.linalg.norm(nav.position_m - ref.position_m))

@@ -279,3 +279,38 @@ def test_ardupilot_climb_rate_meaning_follows_a_climb_without_overshoot(plant_li
     print(f"climb and descent: RMS {rms:.3f} m, max {worst:.3f} m")
     assert s["outcome"] == "completed" and s["thrust_field"] == "climb_rate"
     assert worst < 0.25
+
+
+@pytest.mark.timeout(240)
+def test_a_heavier_vehicle_than_its_hover_thrust_parameter_says_has_it_estimated(plant_link):
+    """TRUE mass 1.3x while the plant's MPC_THR_HOVER is the nominal vehicle's: baseline
+    with ``hover_thrust_source = "autopilot"`` flies the parameter and hangs low; with
+    ``estimate`` it learns in flight the collective that holds the vehicle, and the height
+    offset goes."""
+    from dmrac.plant_sitl.model.params import VehicleConfig
+
+    nominal = VehicleConfig()
+    true_hover = nominal.hover_thrust(mass_kg=1.3 * nominal.mass_kg)
+    flights = {}
+    for source in ("autopilot", "estimate"):
+        plant, cfg = plant_link(
+            overrides={"true": {"mass_scale": 1.3}},
+            trajectory__name="hover",
+            trajectory__duration_s=15.0,
+            controller__name="baseline",
+            vehicle__hover_thrust_source=source,
+        )
+        flights[source] = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=5.0)
+        plant.stop()
+    parameter, estimated = (flights[s].summary for s in ("autopilot", "estimate"))
+    print(
+        f"true hover thrust {true_hover:.4f}; RMS {parameter['rms_position_error_m']:.3f} m "
+        f"flying {parameter['hover_thrust_flown']:.4f}, {estimated['rms_position_error_m']:.3f} "
+        f"m flying {estimated['hover_thrust_flown']:.4f}"
+    )
+    assert parameter["outcome"] == estimated["outcome"] == "completed"
+    assert parameter["hover_thrust"] == estimated["hover_thrust"] == pytest.approx(0.3502, 1e-3)
+    assert parameter["hover_thrust_flown"] == pytest.approx(0.3502, 1e-3)
+    assert estimated["hover_thrust_flown"] == pytest.approx(true_hover, rel=0.03)
+    assert parameter["rms_position_error_m"] > 0.3  # the parameter's shortfall / k_p
+    assert estimated["rms_position_error_m"] < 0.3 * parameter["rms_position_error_m"]

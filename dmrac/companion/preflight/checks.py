@@ -458,7 +458,7 @@ def check_hover_thrust(
     name = profile.hover_thrust_param
     if value is None or not 0.0 < value < 1.0:
         got = "no PARAM_VALUE" if value is None else f"{value:g}"
-        if source == "autopilot":
+        if source != "config":
             return Row(
                 name,
                 got,
@@ -482,7 +482,10 @@ def check_hover_thrust(
             "the config's vehicle.hover_thrust is far from the autopilot's: set "
             'vehicle.hover_thrust_source = "autopilot" or correct it',
         )
-    used = "used by the flight" if source == "autopilot" else f"config {config_value:.3f}"
+    used = {
+        "autopilot": "used by the flight",
+        "estimate": "the flight's start, estimated in flight",
+    }.get(source, f"config {config_value:.3f}")
     return Row(name, f"{value:.3f} ({used})", Verdict.OK)
 
 
