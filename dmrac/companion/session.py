@@ -598,7 +598,9 @@ class Session:
         self._event(t, f"thrust field: {self.thrust.meaning}")
         self._hover_estimate = None
         if self.cfg.vehicle.hover_thrust_source == "estimate":
-            if self.thrust.meaning == "climb_rate":
+            if self.controller.name == "autopilot":
+                self._event(t, "hover thrust not estimated: the autopilot flies its own thrust")
+            elif self.thrust.meaning == "climb_rate":
                 self._event(t, "hover thrust not estimated: the thrust field is a climb rate")
             else:
                 tau_s = self.cfg.vehicle.hover_thrust_time_constant_s
@@ -606,13 +608,17 @@ class Session:
                 self._event(t, f"hover thrust estimated in flight from {self.hover_thrust:.4f}")
         return True
 
+    def _height_m(self, position_m: np.ndarray) -> float:
+        """Height [m] of a local NED position above the take-off point."""
+        return float(self._ground_m[2] - position_m[2])
+
     def _estimate_hover_thrust(self, nav: NavState, dt_s: float) -> None:
         """Airborne in the climb or the fly phase: the last collective sent and the specific
         force it made refine the hover thrust the controller maps with."""
         est = self._hover_estimate
         if est is None or self.phase not in (Phase.CLIMB, Phase.FLY) or self._last_cmd is None:
             return
-        if self._ground_m[2] - nav.position_m[2] < AIRBORNE_HEIGHT_M:
+        if self._height_m(nav.position_m) < AIRBORNE_HEIGHT_M:
             return  # on or near the ground: the ground carries part of the weight
         value = est.update(self._last_cmd.thrust, -float(nav.specific_force_m_s2[2]), dt_s)
         self.controller.set_hover_thrust(value)
@@ -673,7 +679,7 @@ class Session:
         """The autopilot's own take-off to the trajectory's height; no setpoints meanwhile
         (ArduCopter's GUIDED would leave its take-off for an attitude target)."""
         t, target_m = f.t_s, self._takeoff_height_m()
-        height_m = float(self._ground_m[2] - f.nav.position_m[2])
+        height_m = self._height_m(f.nav.position_m)
         if height_m >= TAKEOFF_REACHED * target_m:
             self._event(t, f"take-off done: {height_m:.2f} m")
             self._start_climb(t, f.nav)
@@ -687,8 +693,8 @@ class Session:
 
     def _climb(self, f: Frame) -> Command | None:
         if f.t_s - self._seg_t0 >= self._segment.duration_s:
-            climbed_m = float(self._ground_m[2] - f.nav.position_m[2])
-            planned_m = float(self._ground_m[2] - self.trajectory.start_m[2])
+            climbed_m = self._height_m(f.nav.position_m)
+            planned_m = self._height_m(self.trajectory.start_m)
             if climbed_m < min(AIRBORNE_HEIGHT_M, 0.5 * planned_m):
                 self._abort(
                     f.t_s,
@@ -815,7 +821,7 @@ class Session:
 
     def _touching_down(self, t: float, nav: NavState) -> bool:
         assert self._segment is not None
-        height_m = self._ground_m[2] - float(nav.position_m[2])
+        height_m = self._height_m(nav.position_m)
         return t - self._seg_t0 >= self._segment.duration_s and height_m < TOUCHDOWN_HEIGHT_M
 
     def _ramp_down(self, t: float) -> Command:

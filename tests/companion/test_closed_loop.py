@@ -314,3 +314,23 @@ def test_a_heavier_vehicle_than_its_hover_thrust_parameter_says_has_it_estimated
     assert estimated["hover_thrust_flown"] == pytest.approx(true_hover, rel=0.03)
     assert parameter["rms_position_error_m"] > 0.3  # the parameter's shortfall / k_p
     assert estimated["rms_position_error_m"] < 0.3 * parameter["rms_position_error_m"]
+
+
+@pytest.mark.timeout(240)
+def test_the_autopilot_controller_flies_its_own_thrust_and_nothing_is_estimated(plant_link):
+    """``--controller autopilot`` sends position setpoints: no collective, so no hover-thrust
+    estimate, whatever ``hover_thrust_source`` says."""
+    import json
+
+    plant, cfg = plant_link(
+        trajectory__name="hover",
+        trajectory__duration_s=5.0,
+        controller__name="autopilot",
+        controller__configuration="position",
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant))
+    s = record.summary
+    assert s["outcome"] == "completed"
+    assert s["hover_thrust_flown"] == s["hover_thrust"]
+    events = [e["event"] for e in json.loads((record.run_dir / "events.json").read_text())]
+    assert "hover thrust not estimated: the autopilot flies its own thrust" in events
