@@ -80,7 +80,9 @@ class VehicleConfig(Section):
     the autopilot does not answer), ``estimate`` (that value to start with, then estimated
     in flight from the collective sent and the specific force measured,
     :mod:`dmrac.companion.hover_thrust`, averaged over ``hover_thrust_time_constant_s``
-    [s]; only where the thrust field is a collective, not ArduPilot's climb rate) or
+    [s]; only where the thrust field is a collective, not ArduPilot's climb rate; a vehicle
+    that stays on the ground, below its climb's reference, has it raised at a fixed rate
+    until it lifts, the session's take-off ramp) or
     ``config`` (always ``hover_thrust``);
     ``rate_loop_time_constant_s``: the autopilot's body-rate loop as a first-order lag per
     axis (roll, pitch, yaw) [s] (one number: every axis);

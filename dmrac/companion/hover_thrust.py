@@ -12,6 +12,10 @@ Estimate:  T_h = g <T> / <f_up>, <.> first-order averages of time constant tau_s
            at <T> = T_h0, <f_up> = g (the value given before the flight), so it moves from
            T_h0 as flown data come in; bounded to [RATIO_MIN, RATIO_MAX] x T_h0. The
            averages, not the mean of the ratio, so that noise in f_up does not bias it.
+Take-off:  a vehicle too heavy for T_h0 never leaves the ground, so no sample ever comes
+           in; while it is asked to climb and does not, :meth:`ramp` raises T_h at a fixed
+           rate (as PX4's take-off ramps its thrust, MPC_TKO_RAMP_T), within the same
+           bounds, and the flown data then start from there.
 Pure math: no I/O.
 """
 
@@ -65,4 +69,13 @@ class HoverThrustEstimator:
             self._thrust += weight * (thrust - self._thrust)
             self._f_up += weight * (f_up_m_s2 - self._f_up)
             self.samples += 1
+        return self.value
+
+    def ramp(self, rate_per_s: float, dt_s: float) -> float:
+        """Raise the estimate by ``rate_per_s`` [1/s, normalized collective] over ``dt_s``
+        (the vehicle is on the ground and asked to climb), up to RATIO_MAX x T_h0 and the
+        top of THRUST_RANGE; returns :attr:`value`."""
+        top = min(RATIO_MAX * self.initial, THRUST_RANGE[1])
+        raised = min(self.value + max(rate_per_s * dt_s, 0.0), top)
+        self._thrust = raised * self._f_up / GRAVITY_M_S2  # value = g <T> / <f_up> = raised
         return self.value

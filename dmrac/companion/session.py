@@ -135,6 +135,12 @@ NAV_TAKEOFF = mavlink2.MAV_CMD_NAV_TAKEOFF
 #: half the climb, if that is less): lower, it never left the ground (a heavy vehicle
 #: under a controller without integral action flies low, but flies)
 AIRBORNE_HEIGHT_M = 0.3
+#: in the climb, a vehicle still below AIRBORNE_HEIGHT_M and this far [m] below its
+#: reference is taken as too heavy to lift off with the hover thrust it flies: with
+#: ``hover_thrust_source = "estimate"`` that rises at TAKEOFF_RAMP_PER_S [1/s] until it
+#: lifts (the end of the climb still aborts a vehicle that never does: ``not_airborne``)
+TAKEOFF_LAG_M = 0.2
+TAKEOFF_RAMP_PER_S = 0.1
 ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 #: the autopilot's setpoint timeout [s] where its parameter was not read (PX4's default)
@@ -260,6 +266,7 @@ class Session:
         self._handed_over = False  # the touchdown is the autopilot's LAND mode
         self._last_cmd: Command | None = None
         self._hover_estimate: HoverThrustEstimator | None = None  # hover_thrust_source estimate
+        self._ramped_from: float | None = None  # the take-off ramp's start, once it ran
         self._ground_m = np.zeros(3)  # the take-off point, local NED
         self._t_prev: float | None = None
         self._ms_prev: int | None = None
@@ -596,7 +603,7 @@ class Session:
                 return False
         self.thrust = p.guided_thrust(self._params, want_thrust)
         self._event(t, f"thrust field: {self.thrust.meaning}")
-        self._hover_estimate = None
+        self._hover_estimate, self._ramped_from = None, None
         if self.cfg.vehicle.hover_thrust_source == "estimate":
             if self.controller.name == "autopilot":
                 self._event(t, "hover thrust not estimated: the autopilot flies its own thrust")
@@ -618,10 +625,32 @@ class Session:
         est = self._hover_estimate
         if est is None or self.phase not in (Phase.CLIMB, Phase.FLY) or self._last_cmd is None:
             return
-        if self._height_m(nav.position_m) < AIRBORNE_HEIGHT_M:
-            return  # on or near the ground: the ground carries part of the weight
+        height_m = self._height_m(nav.position_m)
+        if height_m < AIRBORNE_HEIGHT_M:  # the ground carries part of the weight: no sample
+            if self.phase is Phase.CLIMB and self._lags_take_off(height_m):
+                if self._ramped_from is None:
+                    self._ramped_from = est.value
+                    self._event(
+                        self.last_t_s,
+                        f"take-off: {max(height_m, 0.0):.2f} m up, below the climb's "
+                        f"reference: hover thrust raised from {est.value:.4f} until the "
+                        "vehicle lifts",
+                    )
+                self.controller.set_hover_thrust(est.ramp(TAKEOFF_RAMP_PER_S, dt_s))
+            return
+        if self._ramped_from is not None:
+            self._event(
+                self.last_t_s,
+                f"airborne at hover thrust {est.value:.4f} (raised from {self._ramped_from:.4f})",
+            )
+            self._ramped_from = None
         value = est.update(self._last_cmd.thrust, -float(nav.specific_force_m_s2[2]), dt_s)
         self.controller.set_hover_thrust(value)
+
+    def _lags_take_off(self, height_m: float) -> bool:
+        """The climb's reference is TAKEOFF_LAG_M or more above the vehicle's height."""
+        ref = self._ref
+        return ref is not None and self._height_m(ref.position_m) - height_m >= TAKEOFF_LAG_M
 
     def _stream(self, f: Frame) -> Command:
         """Stream ground setpoints for a while before the offboard mode is asked for."""

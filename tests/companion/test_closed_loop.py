@@ -317,6 +317,54 @@ def test_a_heavier_vehicle_than_its_hover_thrust_parameter_says_has_it_estimated
 
 
 @pytest.mark.timeout(240)
+def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(plant_link):
+    """TRUE mass 1.7x: the nominal MPC_THR_HOVER with the vertical command's limit gives less
+    than the weight, so flying the parameter the vehicle never leaves the ground (the
+    session ends ``not_airborne``, exit non-zero); with ``estimate`` the take-off ramp
+    raises the hover thrust until it lifts, and the flown data take it from there. The
+    nominal vehicle lifts with its parameter: no ramp."""
+    import json
+
+    from dmrac.plant_sitl.model.params import VehicleConfig
+
+    nominal = VehicleConfig()
+    true_hover = nominal.hover_thrust(mass_kg=1.7 * nominal.mass_kg)
+    flights = {}
+    for name, mass_scale, source in (
+        ("nominal", 1.0, "estimate"),
+        ("parameter", 1.7, "autopilot"),
+        ("estimate", 1.7, "estimate"),
+    ):
+        plant, cfg = plant_link(
+            overrides={"true": {"mass_scale": mass_scale}},
+            trajectory__name="hover",
+            trajectory__duration_s=15.0,
+            controller__name="baseline",
+            vehicle__hover_thrust_source=source,
+        )
+        flights[name] = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=5.0)
+        plant.stop()
+
+    def events(name: str) -> list[str]:
+        return [e["event"] for e in json.loads((flights[name].run_dir / "events.json").read_text())]
+
+    estimated = flights["estimate"].summary
+    print(f"true hover thrust {true_hover:.4f}; flown {estimated['hover_thrust_flown']:.4f}")
+    print("\n".join(e for e in events("estimate") if "take-off" in e or "airborne" in e))
+    assert flights["nominal"].summary["outcome"] == "completed"
+    assert not any(e.startswith(("take-off: ", "airborne at")) for e in events("nominal"))
+    assert flights["parameter"].summary["outcome"] == "not_airborne"
+    assert estimated["outcome"] == "completed"
+    assert any(
+        e.startswith("take-off: ") and "hover thrust raised from 0.3502" in e
+        for e in events("estimate")
+    )
+    assert any(e.startswith("airborne at hover thrust ") for e in events("estimate"))
+    assert estimated["hover_thrust_flown"] == pytest.approx(true_hover, rel=0.03)
+    assert estimated["rms_position_error_m"] < 0.1
+
+
+@pytest.mark.timeout(240)
 def test_the_autopilot_controller_flies_its_own_thrust_and_nothing_is_estimated(plant_link):
     """``--controller autopilot`` sends position setpoints: no collective, so no hover-thrust
     estimate, whatever ``hover_thrust_source`` says."""

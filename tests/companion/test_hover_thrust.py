@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from dmrac.companion.hover_thrust import RATIO_MAX, HoverThrustEstimator
+from dmrac.companion.hover_thrust import RATIO_MAX, THRUST_RANGE, HoverThrustEstimator
 from dmrac.constants import GRAVITY_M_S2
 
 DT = 0.02
@@ -52,6 +52,19 @@ def test_the_estimate_stays_within_its_bounds() -> None:
     for _ in range(500):  # a collective of 0.9 that only just holds the vehicle
         est.update(0.9, GRAVITY_M_S2 * 0.8, DT)
     assert est.value == pytest.approx(RATIO_MAX * 0.2)
+
+
+def test_the_take_off_ramp_raises_it_and_the_flown_data_start_from_there() -> None:
+    est = HoverThrustEstimator(0.50, tau_s=2.0)
+    for _ in range(100):  # 2 s on the ground at 0.1 /s
+        est.ramp(0.1, DT)
+    assert est.value == pytest.approx(0.70)
+    assert est.samples == 0
+    assert fly(est, 0.78, 20.0) == pytest.approx(0.78, rel=0.02)  # airborne: from 0.70 on
+    for _ in range(1000):  # a ramp never passes the bounds
+        est.ramp(0.1, DT)
+    assert est.value == pytest.approx(min(RATIO_MAX * 0.50, THRUST_RANGE[1]))
+    assert HoverThrustEstimator(0.3, 2.0).ramp(-1.0, DT) == 0.3  # never lowered
 
 
 @pytest.mark.parametrize(("initial", "tau_s"), [(0.0, 2.0), (1.0, 2.0), (0.4, 0.0), (0.4, -1.0)])
