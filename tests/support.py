@@ -18,6 +18,7 @@ tests/companion/conftest.py.
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import subprocess
@@ -515,6 +516,11 @@ class MavProxy:
                 modes.append(mavutil.mode_string_v10(hb))
         log.close()
         return modes
+
+
+def run_events(run_dir: Path) -> list[str]:
+    """The texts of a run directory's events (events.json), in order."""
+    return [e["event"] for e in json.loads((run_dir / "events.json").read_text())]
 
 
 def companion_messages(tlog_path: Path, kind: str) -> list:

@@ -16,7 +16,7 @@ from dmrac.companion.inner_loop import FlightController
 from dmrac.companion.runner import fly
 from dmrac.protocols import px4
 from dmrac.protocols.mavlink import GCS_COMPID, GCS_SYSID, mavlink2
-from tests.support import companion_messages, truth_of
+from tests.support import companion_messages, run_events, truth_of
 
 PERIOD_S = 10.0
 
@@ -281,27 +281,37 @@ def test_ardupilot_climb_rate_meaning_follows_a_climb_without_overshoot(plant_li
     assert worst < 0.25
 
 
+def _true_hover_thrust(mass_scale: float) -> float:
+    """The plant's hover thrust for its NOMINAL vehicle ``mass_scale`` times as heavy."""
+    from dmrac.plant_sitl.model.params import VehicleConfig
+
+    nominal = VehicleConfig()
+    return nominal.hover_thrust(mass_kg=mass_scale * nominal.mass_kg)
+
+
+def _hover_flight(plant_link, mass_scale: float, hover_thrust_source: str):
+    """Baseline hovering 15 s on the plant (``calm``) with TRUE mass ``mass_scale`` x."""
+    plant, cfg = plant_link(
+        overrides={"true": {"mass_scale": mass_scale}},
+        trajectory__name="hover",
+        trajectory__duration_s=15.0,
+        controller__name="baseline",
+        vehicle__hover_thrust_source=hover_thrust_source,
+    )
+    try:
+        return fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=5.0)
+    finally:
+        plant.stop()
+
+
 @pytest.mark.timeout(240)
 def test_a_heavier_vehicle_than_its_hover_thrust_parameter_says_has_it_estimated(plant_link):
     """TRUE mass 1.3x while the plant's MPC_THR_HOVER is the nominal vehicle's: baseline
     with ``hover_thrust_source = "autopilot"`` flies the parameter and hangs low; with
     ``estimate`` it learns in flight the collective that holds the vehicle, and the height
     offset goes."""
-    from dmrac.plant_sitl.model.params import VehicleConfig
-
-    nominal = VehicleConfig()
-    true_hover = nominal.hover_thrust(mass_kg=1.3 * nominal.mass_kg)
-    flights = {}
-    for source in ("autopilot", "estimate"):
-        plant, cfg = plant_link(
-            overrides={"true": {"mass_scale": 1.3}},
-            trajectory__name="hover",
-            trajectory__duration_s=15.0,
-            controller__name="baseline",
-            vehicle__hover_thrust_source=source,
-        )
-        flights[source] = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=5.0)
-        plant.stop()
+    true_hover = _true_hover_thrust(1.3)
+    flights = {s: _hover_flight(plant_link, 1.3, s) for s in ("autopilot", "estimate")}
     parameter, estimated = (flights[s].summary for s in ("autopilot", "estimate"))
     print(
         f"true hover thrust {true_hover:.4f}; RMS {parameter['rms_position_error_m']:.3f} m "
@@ -323,30 +333,15 @@ def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(p
     session ends ``not_airborne``, exit non-zero); with ``estimate`` the take-off ramp
     raises the hover thrust until it lifts, and the flown data take it from there. The
     nominal vehicle lifts with its parameter: no ramp."""
-    import json
-
-    from dmrac.plant_sitl.model.params import VehicleConfig
-
-    nominal = VehicleConfig()
-    true_hover = nominal.hover_thrust(mass_kg=1.7 * nominal.mass_kg)
-    flights = {}
-    for name, mass_scale, source in (
-        ("nominal", 1.0, "estimate"),
-        ("parameter", 1.7, "autopilot"),
-        ("estimate", 1.7, "estimate"),
-    ):
-        plant, cfg = plant_link(
-            overrides={"true": {"mass_scale": mass_scale}},
-            trajectory__name="hover",
-            trajectory__duration_s=15.0,
-            controller__name="baseline",
-            vehicle__hover_thrust_source=source,
-        )
-        flights[name] = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=5.0)
-        plant.stop()
+    true_hover = _true_hover_thrust(1.7)
+    flights = {
+        "nominal": _hover_flight(plant_link, 1.0, "estimate"),
+        "parameter": _hover_flight(plant_link, 1.7, "autopilot"),
+        "estimate": _hover_flight(plant_link, 1.7, "estimate"),
+    }
 
     def events(name: str) -> list[str]:
-        return [e["event"] for e in json.loads((flights[name].run_dir / "events.json").read_text())]
+        return run_events(flights[name].run_dir)
 
     estimated = flights["estimate"].summary
     print(f"true hover thrust {true_hover:.4f}; flown {estimated['hover_thrust_flown']:.4f}")
@@ -368,7 +363,6 @@ def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(p
 def test_the_autopilot_controller_flies_its_own_thrust_and_nothing_is_estimated(plant_link):
     """``--controller autopilot`` sends position setpoints: no collective, so no hover-thrust
     estimate, whatever ``hover_thrust_source`` says."""
-    import json
 
     plant, cfg = plant_link(
         trajectory__name="hover",
@@ -380,5 +374,5 @@ def test_the_autopilot_controller_flies_its_own_thrust_and_nothing_is_estimated(
     s = record.summary
     assert s["outcome"] == "completed"
     assert s["hover_thrust_flown"] == s["hover_thrust"]
-    events = [e["event"] for e in json.loads((record.run_dir / "events.json").read_text())]
+    events = run_events(record.run_dir)
     assert "hover thrust not estimated: the autopilot flies its own thrust" in events

@@ -19,7 +19,7 @@ import pytest
 from dmrac.companion.config import load
 from dmrac.companion.record import rotate
 from dmrac.protocols.px4 import FlightMode
-from tests.support import wait_until_climbing
+from tests.support import run_events, wait_until_climbing
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 UNIT = EXAMPLES / "dmrac-fly.service"
@@ -133,7 +133,7 @@ def test_the_units_stop_ends_the_flight_safely(plant_link, tmp_path):
     (run_dir,) = [runs / n for n in kept if n != "notes" and not n.startswith("20260101-")]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["outcome"] == "signal"
-    events = [e["event"] for e in json.loads((run_dir / "events.json").read_text())]
+    events = run_events(run_dir)
     assert "record rotation: deleted 20260101-000000-dmrac-hover" in events
 
 

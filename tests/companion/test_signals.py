@@ -14,7 +14,7 @@ import pytest
 
 from dmrac.companion.phases import Phase
 from dmrac.protocols.px4 import FlightMode
-from tests.support import wait_until_climbing
+from tests.support import run_events, wait_until_climbing
 
 CLIMB_M = 0.5  # well into the flight: OFFBOARD reached and the climb under way
 
@@ -55,7 +55,7 @@ def test_signal_mid_flight_requests_action_flushes_record_exits_0(
     (run_dir,) = out.iterdir()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["outcome"] == "signal"
-    events = [e["event"] for e in json.loads((run_dir / "events.json").read_text())]
+    events = run_events(run_dir)
     assert f"signal: requested {mode.name}, stream stopped" in events
     steps = np.load(run_dir / "steps.npz")
     assert len(steps["data"]) == summary["steps"]
