@@ -2,6 +2,7 @@
 
     dmrac report runs/20250101-120000-dmrac-circle
     dmrac report runs/20250101-120000-dmrac-circle --truth plant-run/
+    dmrac report runs/20250101-120000-dmrac-circle --truth px4/log/2026-01-01/12_00_00.ulg
 
 A flight that did not finish (the companion was killed) leaves its step and event
 streams (:mod:`dmrac.companion.record`): the report reads them, writes steps.csv/.npz,
@@ -11,9 +12,10 @@ hover thrust, EKF counters); its figures and plots are computed again from steps
 
 Rebuilt from the table: the fly phase (from the ``phase`` column: its first frame, and the
 first LAND frame after it, if any), steps, overruns, the EKF's counters (their last row),
-the tracking figures (:func:`dmrac.companion.record.table_figures`; from the plant's truth
-with ``--truth``, a plant run directory or its truth.npy, else from the estimate) and the
-supervisor's block from the events.
+the tracking figures (:func:`dmrac.companion.record.table_figures`; with ``--truth`` from
+the plant's truth, a plant run directory or its truth.npy, or from PX4 SIH's, the ULog of
+the flight (:mod:`dmrac.realsitl.sih_truth`); else from the estimate) and the supervisor's
+block from the events.
 """
 
 from __future__ import annotations
@@ -52,7 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--truth",
         metavar="PATH",
         type=Path,
-        help="the plant's run directory (or its truth.npy): errors from its TRUE states",
+        help=(
+            "the plant's run directory (or its truth.npy), or PX4 SIH's ULog of the flight "
+            "(.ulg): errors from its TRUE states"
+        ),
     )
     parser.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
 
@@ -132,14 +137,18 @@ def _fly_phase(names: list[str], data: np.ndarray) -> tuple[float | None, float 
 def _truth(
     run_dir: Path, truth_path: Path | None, finished: bool
 ) -> tuple[list[str], np.ndarray] | None:
-    """The truth record: ``--truth`` (a plant run directory or its truth.npy), else a
-    finished run's own truth.npz, else None."""
+    """The truth record: ``--truth`` (a plant run directory or its truth.npy, or a PX4 SIH
+    ULog), else a finished run's own truth.npz, else None."""
     if truth_path is None:
         own = run_dir / "truth.npz"
         if finished and own.exists():
             with np.load(own) as truth:
                 return [str(n) for n in truth["names"]], truth["data"]
         return None
+    if truth_path.suffix == ".ulg":
+        from dmrac.realsitl.sih_truth import read_truth
+
+        return read_truth(truth_path)
     plant_dir = truth_path if truth_path.is_dir() else truth_path.parent
     npy = truth_path / _PLANT_TRUTH if truth_path.is_dir() else truth_path
     meta = _read_json(plant_dir / _PLANT_META)

@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
+import numpy as np
 import pytest
 
 from dmrac.companion.config import CompanionConfig
@@ -18,6 +20,11 @@ AIRBORNE_M = 2.0
 HOLD_S = 3.0
 #: RMS position error [m] within which the companion's hover counts as held
 HOVER_BOUND_M = 1.0
+#: the same hover against PX4 SIH's logged truth [m]: PX4's estimate itself is 0.3-0.7 m from
+#: SIH's truth in a flight (docs/results.md), so this says held, not how well
+TRUTH_BOUND_M = 2.0
+#: PX4's logger records vehicle_local_position_groundtruth at this rate [Hz]
+SIH_TRUTH_RATE_HZ = 50.0
 
 
 async def _first(gen, condition=lambda v: True, timeout=30.0):
@@ -96,3 +103,29 @@ def test_the_companion_flies_a_hover(target, client, backend, tmp_path):
     # a hover held, not a figure of merit: real time on a shared 2-core machine (0.2-0.3 m
     # quiet, 0.7 m seen at a load of 9); the tracking figures are docs/results.md's
     assert s["rms_position_error_m"] < HOVER_BOUND_M
+    if target.name == "px4":  # SIH logs its truth: the same hover against it
+        _hover_against_sih_truth(target, record.run_dir)
+
+
+def _hover_against_sih_truth(target, run_dir) -> None:
+    """``dmrac report RUN_DIR --truth LOG.ulg`` with the instance's log of this flight."""
+    from dmrac.companion.report import rebuild
+    from dmrac.realsitl.sih_truth import read_truth
+
+    logs = sorted(target.handle.run_dir.glob("**/*.ulg"), key=lambda p: p.stat().st_mtime)
+    assert logs, f"PX4 wrote no ULog under {target.handle.run_dir}"
+    log = logs[-1]
+    size = -1
+    for _ in range(50):  # the logger closes the file after the disarm
+        if log.stat().st_size == size:
+            break
+        size = log.stat().st_size
+        time.sleep(0.1)
+    summary = rebuild(run_dir, truth_path=log, plots=False)
+    assert summary["error_source"] == "truth"
+    t0, t1 = summary["metrics_window_s"]
+    names, data = read_truth(log)
+    in_window = np.count_nonzero((data[:, 0] >= t0) & (data[:, 0] <= t1))
+    print(f"{log.name}: {in_window} truth samples, RMS {summary['rms_position_error_m']:.3f} m")
+    assert in_window >= 0.8 * SIH_TRUTH_RATE_HZ * (t1 - t0)  # the flight is in that log
+    assert summary["rms_position_error_m"] < TRUTH_BOUND_M
