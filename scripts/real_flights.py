@@ -9,11 +9,13 @@ For each autopilot found (``dmrac autopilot list``) one fresh instance flies eve
 controller x trajectory in turn (``dmrac fly --trajectory NAME``; by default the 2 m circle),
 each flight a subprocess of its own; the table printed (markdown) is each flight's outcome
 and the RMS position error from summary.json, which on a real autopilot is measured against the
-autopilot's own estimate (there is no truth on the wire). Every flight's run directory
-stays under OUT_DIR. ``--param`` sets an autopilot parameter at boot (as ``dmrac autopilot run
---param``): e.g. ``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER
-says; ``--ardupilot-model hexa --param FRAME_CLASS=2`` an ArduCopter hexacopter. ``--config``
-gives every flight the companion's config file (``dmrac fly --config``).
+autopilot's own estimate (there is no truth on the wire); a PX4 SIH flight is also scored
+against the truth SIH logs (the instance's newest ULog, ``dmrac report --truth``'s reader;
+with pyulog installed, else "n/a"). Every flight's run directory stays under OUT_DIR.
+``--param`` sets an autopilot parameter at boot (as ``dmrac autopilot run --param``): e.g.
+``SIH_MASS=1.3`` flies a heavier PX4 SIH vehicle than its MPC_THR_HOVER says;
+``--ardupilot-model hexa --param FRAME_CLASS=2`` an ArduCopter hexacopter. ``--config`` gives
+every flight the companion's config file (``dmrac fly --config``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from dmrac.errors import UserError
+from dmrac.metrics import tracking_metrics
 from dmrac.net import free_udp_port
 from dmrac.realsitl.builds import find_ardupilot, find_px4
 from dmrac.realsitl.cli import parse_params
@@ -72,6 +78,29 @@ def fly(
     }
 
 
+def truth_rms_m(run_dir: Path, logs_dir: Path) -> float:
+    """The flight's RMS position error against PX4 SIH's logged truth (its instance's newest
+    ULog); NaN where there is none or it cannot be read (the reason printed)."""
+    from dmrac.realsitl.sih_truth import read_truth
+
+    logs = sorted(logs_dir.glob("**/*.ulg"), key=lambda p: p.stat().st_mtime)
+    runs = sorted(run_dir.glob("**/summary.json"))
+    if not logs or not runs:
+        return float("nan")
+    summary = json.loads(runs[-1].read_text())
+    window = summary.get("metrics_window_s")
+    if window is None:
+        return float("nan")
+    try:
+        truth = read_truth(logs[-1])
+    except UserError as exc:
+        print(f"no truth: {exc}", flush=True)
+        return float("nan")
+    with np.load(runs[-1].parent / "steps.npz") as steps:
+        table = [str(n) for n in steps["names"]], steps["data"]
+    return float(tracking_metrics(table, truth, tuple(window))["rms_position_error_m"])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("out", type=Path)
@@ -109,20 +138,26 @@ def main() -> int:
             )
             for backend, controller, trajectory in flights:
                 got = fly(args.out / family, port, backend, controller, trajectory, args.config)
+                got["truth_rms_m"] = float("nan")
+                if family == "px4":
+                    run_dir = args.out / family / f"{backend}-{controller}-{trajectory}"
+                    got["truth_rms_m"] = truth_rms_m(run_dir, args.out / family / "autopilot")
                 rows.append((family, backend, controller, trajectory, got))
                 print(family, backend, controller, trajectory, got, flush=True)
         finally:
             autopilot.stop()
     columns = (
-        "autopilot | backend | controller | trajectory | outcome | RMS [m] | max [m] | wall [s]"
+        "autopilot | backend | controller | trajectory | outcome | RMS [m] | max [m] "
+        "| RMS, truth [m] | wall [s]"
     )
     print(f"\n| {columns} |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for family, backend, controller, trajectory, got in rows:
+        truth = got["truth_rms_m"]
         print(
             f"| {family} | {backend} | {controller} | {trajectory} | {got['outcome']} "
-            f"| {got['rms_m']:.3f} "
-            f"| {got['max_m']:.3f} | {got['wall_s']:.0f} |"
+            f"| {got['rms_m']:.3f} | {got['max_m']:.3f} "
+            f"| {'n/a' if truth != truth else f'{truth:.3f}'} | {got['wall_s']:.0f} |"
         )
     # nothing flown (no build found) is not a success
     return 0 if rows and all(g["outcome"] == "completed" for *_, g in rows) else 1
