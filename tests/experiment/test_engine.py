@@ -30,6 +30,12 @@ class Job:
     checkpoint_out: Path | None = None
 
 
+#: a job that fails this many times never succeeds: a run lost with a dying worker is retried
+#: without counting as an attempt, so a job that failed exactly ATTEMPTS times could succeed
+#: on the retry the pool's death gave it (seen: "broken ok on attempt 3")
+NEVER = 1_000_000
+
+
 def job(spec: Job) -> str:
     attempt = len(spec.marker.read_text()) if spec.marker.exists() else 0
     spec.marker.write_text("x" * (attempt + 1))
@@ -49,11 +55,11 @@ def test_local_pool_retries_once_reports_failures_and_orders_dependencies(tmp_pa
     jobs = [
         Job("ok", tmp_path / "a"),
         Job("flaky", tmp_path / "b", fail_times=1),
-        Job("broken", tmp_path / "c", fail_times=ATTEMPTS),
+        Job("broken", tmp_path / "c", fail_times=NEVER),
         Job("dies once", tmp_path / "d", fail_times=1, die=True),
         Job("writer", tmp_path / "e", checkpoint_out=ckpt),
         Job("reader", tmp_path / "f", checkpoint_in=ckpt),
-        Job("broken writer", tmp_path / "h", fail_times=ATTEMPTS, checkpoint_out=tmp_path / "x"),
+        Job("broken writer", tmp_path / "h", fail_times=NEVER, checkpoint_out=tmp_path / "x"),
         Job("its reader", tmp_path / "i", checkpoint_in=tmp_path / "x"),
     ]
     seen = []
@@ -70,7 +76,7 @@ def test_local_pool_retries_once_reports_failures_and_orders_dependencies(tmp_pa
     assert results["flaky"].startswith("flaky ok on attempt")
     assert results["dies once"] == "dies once ok on attempt 2"  # the pool was replaced
     assert isinstance(results["broken"], RunFailure) and results["broken"].attempts >= ATTEMPTS
-    assert "failed on attempt 2" in results["broken"].error
+    assert "broken failed on attempt" in results["broken"].error
     assert results["reader"] == "reader ok on attempt 1"  # after its writer
     assert isinstance(results["its reader"], RunFailure)
     assert "depends on failed" in results["its reader"].error
