@@ -24,13 +24,13 @@ import argparse
 import functools
 import itertools
 import json
+import math
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
+from dmrac.companion.record import read_npz
 from dmrac.errors import UserError
 from dmrac.metrics import tracking_metrics
 from dmrac.net import free_udp_port
@@ -81,24 +81,23 @@ def fly(
 def truth_rms_m(run_dir: Path, logs_dir: Path) -> float:
     """The flight's RMS position error against PX4 SIH's logged truth (its instance's newest
     ULog); NaN where there is none or it cannot be read (the reason printed)."""
-    from dmrac.realsitl.sih_truth import read_truth
+    from dmrac.realsitl.sih_truth import newest_ulog, read_truth
 
-    logs = sorted(logs_dir.glob("**/*.ulg"), key=lambda p: p.stat().st_mtime)
+    log = newest_ulog(logs_dir)
     runs = sorted(run_dir.glob("**/summary.json"))
-    if not logs or not runs:
+    if log is None or not runs:
         return float("nan")
     summary = json.loads(runs[-1].read_text())
     window = summary.get("metrics_window_s")
     if window is None:
         return float("nan")
     try:
-        truth = read_truth(logs[-1])
+        truth = read_truth(log)
     except UserError as exc:
         print(f"no truth: {exc}", flush=True)
         return float("nan")
-    with np.load(runs[-1].parent / "steps.npz") as steps:
-        table = [str(n) for n in steps["names"]], steps["data"]
-    return float(tracking_metrics(table, truth, tuple(window))["rms_position_error_m"])
+    steps = read_npz(runs[-1].parent / "steps.npz")
+    return float(tracking_metrics(steps, truth, tuple(window))["rms_position_error_m"])
 
 
 def main() -> int:
@@ -157,7 +156,7 @@ def main() -> int:
         print(
             f"| {family} | {backend} | {controller} | {trajectory} | {got['outcome']} "
             f"| {got['rms_m']:.3f} | {got['max_m']:.3f} "
-            f"| {'n/a' if truth != truth else f'{truth:.3f}'} | {got['wall_s']:.0f} |"
+            f"| {'n/a' if math.isnan(truth) else f'{truth:.3f}'} | {got['wall_s']:.0f} |"
         )
     # nothing flown (no build found) is not a success
     return 0 if rows and all(g["outcome"] == "completed" for *_, g in rows) else 1

@@ -170,6 +170,12 @@ def _save_npz(path: Path, names: list[str], data: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
+def read_npz(path: Path) -> tuple[list[str], np.ndarray]:
+    """A table that :func:`write_run_files` saved (steps.npz, truth.npz): (names, data)."""
+    with np.load(path) as table:
+        return [str(n) for n in table["names"]], table["data"]
+
+
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> None:
     """``summary.json``, atomically (a reader sees the old or the new one, whole)."""
     _atomic_write(

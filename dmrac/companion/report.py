@@ -36,6 +36,7 @@ from dmrac.companion.record import (
     STEP_STREAM,
     SUMMARY,
     read_event_stream,
+    read_npz,
     read_step_stream,
     supervisor_block,
     table_figures,
@@ -87,8 +88,7 @@ def rebuild(run_dir: Path, truth_path: Path | None = None, plots: bool = True) -
         events_path = run_dir / EVENT_STREAM
         events = read_event_stream(events_path) if events_path.exists() else []
     elif (run_dir / "steps.npz").exists():
-        with np.load(run_dir / "steps.npz") as steps:
-            names, data = [str(n) for n in steps["names"]], steps["data"]
+        names, data = read_npz(run_dir / "steps.npz")
         events = [(float(e["t_s"]), str(e["event"])) for e in _read_json(run_dir / "events.json")]
     else:
         raise UserError(f"report {str(run_dir)!r}: no step record ({STEP_STREAM} or steps.npz)")
@@ -141,10 +141,7 @@ def _truth(
     ULog), else a finished run's own truth.npz, else None."""
     if truth_path is None:
         own = run_dir / "truth.npz"
-        if finished and own.exists():
-            with np.load(own) as truth:
-                return [str(n) for n in truth["names"]], truth["data"]
-        return None
+        return read_npz(own) if finished and own.exists() else None
     if truth_path.suffix == ".ulg":
         from dmrac.realsitl.sih_truth import read_truth
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dmrac import rotations as rot
+from dmrac.companion.record import read_npz
 from dmrac.metrics import inner_reference_prefix
 
 FIG1 = ("baseline", "mrac", "gpmrac", "dmrac", "dmrac_position")
@@ -31,9 +32,7 @@ DPI = 80
 
 
 def _load(run_dir: Path):
-    steps = np.load(run_dir / "steps.npz")
-    truth = np.load(run_dir / "truth.npz")
-    return (list(steps["names"]), steps["data"]), (list(truth["names"]), truth["data"])
+    return read_npz(run_dir / "steps.npz"), read_npz(run_dir / "truth.npz")
 
 
 def _series(run_dir: Path, window: tuple[float, float], configuration: str):

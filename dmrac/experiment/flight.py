@@ -174,11 +174,11 @@ class _SaveAtLanding:
 
 def fly_one(spec: FlightSpec) -> FlightResult:
     """Fly ``spec`` and return its metrics; the run directory holds the full record."""
-    import numpy as np
 
     from dmrac.adaptive.checkpoint import load_checkpoint
     from dmrac.companion.config import LOCKSTEP_PLANT, CompanionConfig
     from dmrac.companion.inner_loop import FlightController
+    from dmrac.companion.record import read_npz
     from dmrac.companion.runner import fly
     from dmrac.configtools import merge
     from dmrac.errors import ConfigError
@@ -248,11 +248,9 @@ def fly_one(spec: FlightSpec) -> FlightResult:
     if dmrac is not None:
         log = [record.to_dict() for record in dmrac.rounds.log]
         (spec.run_dir / "rounds.json").write_text(json.dumps(log, default=float))
-    steps = np.load(spec.run_dir / "steps.npz")
-    truth = np.load(spec.run_dir / "truth.npz")
     metrics = study_metrics(
-        (list(steps["names"]), steps["data"]),
-        (list(truth["names"]), truth["data"]),
+        read_npz(spec.run_dir / "steps.npz"),
+        read_npz(spec.run_dir / "truth.npz"),
         tuple(summary["metrics_window_s"]) if "metrics_window_s" in summary else None,
         configuration=cfg.controller.configuration,
     )

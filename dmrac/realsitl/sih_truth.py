@@ -83,6 +83,12 @@ def truth_table(
     return list(COLUMNS), table[np.all(np.isfinite(table), axis=1)]
 
 
+def newest_ulog(folder: Path) -> Path | None:
+    """The ULog PX4 wrote last under ``folder`` (an instance's working folder), or None."""
+    logs = sorted(folder.glob("**/*.ulg"), key=lambda p: p.stat().st_mtime)
+    return logs[-1] if logs else None
+
+
 def read_truth(path: Path) -> tuple[list[str], np.ndarray]:
     """The truth table of a PX4 SIH ULog (``pip install pyulog`` to read one)."""
     try:

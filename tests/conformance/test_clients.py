@@ -110,11 +110,10 @@ def test_the_companion_flies_a_hover(target, client, backend, tmp_path):
 def _hover_against_sih_truth(target, run_dir) -> None:
     """``dmrac report RUN_DIR --truth LOG.ulg`` with the instance's log of this flight."""
     from dmrac.companion.report import rebuild
-    from dmrac.realsitl.sih_truth import read_truth
+    from dmrac.realsitl.sih_truth import newest_ulog, read_truth
 
-    logs = sorted(target.handle.run_dir.glob("**/*.ulg"), key=lambda p: p.stat().st_mtime)
-    assert logs, f"PX4 wrote no ULog under {target.handle.run_dir}"
-    log = logs[-1]
+    log = newest_ulog(target.handle.run_dir)
+    assert log is not None, f"PX4 wrote no ULog under {target.handle.run_dir}"
     size = -1
     for _ in range(50):  # the logger closes the file after the disarm
         if log.stat().st_size == size:
