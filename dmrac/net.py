@@ -1,9 +1,9 @@
 """Loopback UDP ports for the processes this project starts (demo, experiment, bench, the
 test harness), and leases on them across processes.
 
-``free_udp_port()`` picks a port that is free now and hands it to a caller that binds it,
-or sends to it, some time later. Two things could take it in between and silently mix two
-streams, and neither can:
+``free_udp_port()`` (``free_tcp_port()`` for a TCP server) picks a port that is free now
+and hands it to a caller that binds it, or sends to it, some time later. Two things could
+take it in between and silently mix two streams, and neither can:
 - a socket that sends before it binds (every ``udpout`` client) is bound by the kernel to a
   port of its ephemeral range; ports are handed out below that range;
 - another process of this project picking the same port: a port handed out is not handed
@@ -60,20 +60,30 @@ def free_udp_port(host: str = LOOPBACK) -> int:
     """A UDP port on ``host`` that is free now, outside the kernel's ephemeral range and not
     handed out or leased recently by this project (see the module docstring); where that
     range leaves no room below it, one the OS picks."""
+    return _free_port(host, socket.SOCK_DGRAM)
+
+
+def free_tcp_port(host: str = LOOPBACK) -> int:
+    """A TCP port on ``host`` for a server to listen on, picked as :func:`free_udp_port`
+    picks one (the same quarantine: a port is handed out once, for either protocol)."""
+    return _free_port(host, socket.SOCK_STREAM)
+
+
+def _free_port(host: str, kind: socket.SocketKind) -> int:
     top = ephemeral_port_min()
     for _ in range(LEASE_ATTEMPTS if top > HANDOUT_PORT_MIN else 0):
         port = HANDOUT_PORT_MIN + secrets.randbelow(top - HANDOUT_PORT_MIN)
-        if _recently_handed_out(port) or not _bindable(host, port):
+        if _recently_handed_out(port) or not _bindable(host, port, kind):
             continue
         _handed_out_marker(port).touch()
         return port
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+    with socket.socket(socket.AF_INET, kind) as sock:
         sock.bind((host, 0))
         return sock.getsockname()[1]
 
 
-def _bindable(host: str, port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+def _bindable(host: str, port: int, kind: socket.SocketKind) -> bool:
+    with socket.socket(socket.AF_INET, kind) as sock:
         try:
             sock.bind((host, port))
         except OSError:

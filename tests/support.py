@@ -368,6 +368,64 @@ class LinkDriver:
         return found()
 
 
+class TcpWire:
+    """A TCP client of two servers that joins them: it connects to ``server_port`` (an
+    autopilot's TCP server) and to ``listener_port`` (a companion listening, ``tcpin``,
+    retrying until it listens) and copies bytes both ways, as ArduPilot SITL's
+    ``--serial0 tcpclient:HOST:PORT`` reaches a listening companion. Closes with either end;
+    use as a context manager."""
+
+    RETRY_S = 0.1
+    CONNECT_TIMEOUT_S = 10.0
+
+    def __init__(self, server_port: int, listener_port: int):
+        self._ports = (server_port, listener_port)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="tcp-wire", daemon=True)
+        self._thread.start()
+
+    def _connect(self, port: int):
+        import socket
+
+        deadline = time.monotonic() + self.CONNECT_TIMEOUT_S
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            try:
+                return socket.create_connection((LOOPBACK, port), timeout=1.0)
+            except OSError:
+                time.sleep(self.RETRY_S)
+        return None
+
+    def _run(self) -> None:
+        ends = [self._connect(port) for port in self._ports]
+        if None in ends:
+            return
+        a, b = ends
+        other = {a: b, b: a}
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([a, b], [], [], 0.2)
+                for sock in ready:
+                    data = sock.recv(65536)
+                    if not data:
+                        return
+                    other[sock].sendall(data)
+        except OSError:
+            return
+        finally:
+            a.close()
+            b.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def __enter__(self) -> TcpWire:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 class PtyLine:
     """A serial line between two real pseudo-terminals, as ``socat pty,raw pty,raw`` makes
     one: ``a`` and ``b`` are tty paths (``/dev/pts/N``) in raw mode, and a thread copies

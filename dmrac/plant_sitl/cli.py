@@ -2,8 +2,9 @@
 
 Like PX4 SITL it sends to 127.0.0.1:14540 (offboard API) and :14550 (ground station) and
 answers whoever writes to it; ``--link`` (repeatable) replaces those links, among them
-serial ports (``serial:///dev/ttyUSB0:57600``: the line's byte budget is emulated, so a
-pseudo-terminal behaves like a UART at that baud rate); ``--signing-key FILE`` signs
+a TCP server (``tcpin://127.0.0.1:5760``: one client at a time, as ArduPilot SITL's
+SERIAL0) and serial ports (``serial:///dev/ttyUSB0:57600``: the line's byte budget is
+emulated, so a pseudo-terminal behaves like a UART at that baud rate); ``--signing-key FILE`` signs
 every link (MAVLink 2 signing). ``--autopilot``
 picks the personality: ``px4`` (the config's ``autopilot.type``, default) or ``ardupilot``
 (ArduCopter's modes and MAVLink side). ``--link-*`` impair every link, both directions, in
@@ -28,8 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--link",
         metavar="URL",
         action="append",
-        help="udpin://HOST:PORT, udpout://HOST:PORT or serial:///dev/DEVICE:BAUD (the line's "
-        f"byte budget emulated), repeatable (default: {' and '.join(DEFAULT_LINKS)})",
+        help="udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT (one TCP client at a "
+        "time) or serial:///dev/DEVICE:BAUD (the line's byte budget emulated), repeatable "
+        f"(default: {' and '.join(DEFAULT_LINKS)})",
     )
     parser.add_argument(
         "--signing-key",

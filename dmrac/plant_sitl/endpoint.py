@@ -1,4 +1,5 @@
-"""The plant's links: UDP as PX4 SITL has them, and serial ports as on a vehicle.
+"""The plant's links: UDP as PX4 SITL has them, TCP as ArduPilot SITL's serial ports, and
+serial ports as on a vehicle.
 
 - ``udpin://HOST:PORT`` binds the port and answers every peer that has sent it a valid
   MAVLink message (a GCS or companion that connects with ``udpout``).
@@ -9,6 +10,9 @@
   emulated (:mod:`dmrac.plant_sitl.uart`): what the baud rate cannot carry is dropped,
   counted in ``serial_tx_dropped``, and in real time each message arrives when its last
   byte would have left the line (a pseudo-terminal has no baud rate of its own).
+- ``tcpin://HOST:PORT`` (:class:`TcpServerLink`) listens for one TCP client at a time, as
+  ArduPilot SITL's ``--serial0 tcp:0`` does on port 5760; a client that leaves is replaced
+  by the next one to connect. A byte stream, parsed as a serial line's.
 
 Sockets are non-blocking. Each peer has its own parser, reset at each datagram's end
 (a datagram is a whole number of MAVLink frames), so a truncated frame is one counted bad
@@ -63,7 +67,7 @@ MAX_PEERS = 16
 class Peer:
     """One remote address on one link, with its own parser."""
 
-    link: UdpLink | SerialLink
+    link: Link
     address: tuple[str, int]
     parser: mavlink2.MAVLink = field(repr=False)
 
@@ -77,7 +81,7 @@ class UdpLink:
     def __init__(self, url: LinkUrl, stats: Counter, index: int = 0):
         if url.scheme not in ("udpin", "udpout"):
             raise UserError(
-                f"link {url}: the plant supports udpin://, udpout:// and serial:// links"
+                f"link {url}: the plant supports udpin://, udpout://, tcpin:// and serial:// links"
             )
         self.url = url
         self.index = index  # the link's number (ArduPilot's MAVn_* of link i is MAV{i+1}_*)
@@ -371,6 +375,157 @@ class SerialLink:
             pass
 
 
+#: bytes a TCP client may leave unread before what the plant sends it is dropped (whole
+#: messages; a client that stops reading must not grow the plant's memory)
+TCP_PENDING_MAX = 1 << 20
+TCP_READ_BYTES = 4096
+
+
+class TcpServerLink:
+    """A TCP server link of the plant (``tcpin://HOST:PORT``): one client at a time.
+
+    ArduPilot SITL's serial ports over TCP work this way (``--serial0 tcp:0`` listens on
+    5760): the first client to connect is the link's one peer until it closes, then the next
+    one is accepted. What the plant sends a client that does not read is held up to
+    :data:`TCP_PENDING_MAX` bytes, then dropped one whole message at a time (counted in
+    ``tcp_tx_dropped``), so the stream never carries half a frame."""
+
+    hung_up = False  # the listening socket is always there to select on
+
+    def __init__(self, url: LinkUrl, stats: Counter, index: int = 0):
+        self.url = url
+        self.index = index
+        self._stats = stats
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.setblocking(False)
+        try:
+            self.listener.bind((url.host, url.port))
+            self.listener.listen(1)
+        except OSError as exc:
+            self.listener.close()
+            raise UserError(f"link {url}: cannot listen: {exc.strerror}") from None
+        self.client: socket.socket | None = None
+        self.peers: dict[tuple[str, int], Peer] = {}
+        self._pending = bytearray()  # sent, not yet taken by the client's socket
+        self.cut = False
+        self.stage: LinkImpairment | None = None
+        self.frames_sent: list[tuple[tuple[str, int], int]] = []
+
+    def describe(self) -> str:
+        return f"listening on {self.url} (TCP, one client at a time)"
+
+    def fileno(self) -> int:
+        return (self.client or self.listener).fileno()
+
+    def peer(self, address: tuple[str, int]) -> Peer:
+        return self.peers[address]
+
+    def remember(self, peer: Peer) -> None:
+        """The connected client is the peer from its first byte."""
+
+    def parse(self, parser: mavlink2.MAVLink, data: bytes, stats: Counter) -> list:
+        return parse_stream(parser, data, stats)
+
+    def send_to(self, address, data: bytes, frame_ms: int | None = None) -> None:
+        self.broadcast(data, frame_ms)
+
+    def broadcast(self, data: bytes, frame_ms: int | None = None) -> None:
+        for address in list(self.peers):
+            if self.stage is not None:
+                self.stage.send((self.index, address), (self, address, data, frame_ms))
+            else:
+                self.transmit(address, data, frame_ms)
+
+    def transmit(self, address, data: bytes, frame_ms: int | None = None) -> None:
+        """``data`` (whole frames) to the client now, if it is still the one connected."""
+        if self.cut:
+            self._stats["link_cut_tx_dropped"] += 1
+            return
+        if address not in self.peers:
+            return  # it left meanwhile (through the impairment stage)
+        if len(self._pending) + len(data) > TCP_PENDING_MAX:
+            self._stats["tcp_tx_dropped"] += 1
+            return
+        self._pending += data
+        if frame_ms is not None:
+            self.frames_sent.append((address, frame_ms))
+        self._drain()
+
+    def _drain(self) -> None:
+        while self._pending and self.client is not None:
+            try:
+                sent = self.client.send(self._pending)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self._drop_client()
+                return
+            del self._pending[:sent]
+
+    def recv(self) -> tuple[bytes, tuple[str, int]] | None:
+        if self.client is None:
+            self._accept()
+            return None
+        self._drain()
+        try:
+            data = self.client.recv(TCP_READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            data = b""
+        if not data:
+            self._drop_client()
+            return None
+        address = next(iter(self.peers))
+        if self.cut:
+            self._stats["link_cut_rx_dropped"] += 1
+            return None
+        return data, address
+
+    def _accept(self) -> None:
+        try:
+            client, address = self.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._stats["recv_errors"] += 1
+            return
+        client.setblocking(False)
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.client = client
+        self.peers = {address: Peer(self, address, codec(AUTOPILOT_SYSID, AUTOPILOT_COMPID))}
+        self._stats["tcp_connections"] += 1
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.client = None
+        self.peers = {}
+        self._pending.clear()
+        self._stats["tcp_disconnections"] += 1
+
+    def _discard(self) -> None:
+        """Drop what the client sent during a cut."""
+        while self.client is not None:
+            try:
+                data = self.client.recv(TCP_READ_BYTES)
+            except OSError:  # BlockingIOError: nothing left
+                return
+            if not data:
+                self._drop_client()
+                return
+            self._stats["link_cut_rx_dropped"] += 1
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.listener.close()
+
+
+Link = UdpLink | SerialLink | TcpServerLink
+
+
 def _frames(data: bytes):
     """The MAVLink frames of ``data``, a run of whole frames the plant packed."""
     i = 0
@@ -385,10 +540,13 @@ def _frames(data: bytes):
 
 def open_link(
     url: LinkUrl, stats: Counter, index: int, clock: Callable[[], float], realtime: bool
-) -> UdpLink | SerialLink:
-    """The link for ``url``: UDP, or a serial port with its line emulated on ``clock``."""
+) -> Link:
+    """The link for ``url``: UDP, a TCP server, or a serial port with its line emulated on
+    ``clock``."""
     if url.scheme == "serial":
         return SerialLink(url, stats, index, clock, deliver_late=realtime)
+    if url.scheme == "tcpin":
+        return TcpServerLink(url, stats, index)
     return UdpLink(url, stats, index)
 
 
@@ -472,7 +630,7 @@ class Endpoints:
         self.on_packet = on_packet
         self.signing = signing
         self._mav = codec(AUTOPILOT_SYSID, AUTOPILOT_COMPID)
-        self.links: list[UdpLink | SerialLink] = []
+        self.links: list[Link] = []
         try:
             for index, url in enumerate(urls):
                 self.links.append(open_link(LinkUrl.parse(url), stats, index, clock, realtime))
@@ -480,8 +638,8 @@ class Endpoints:
             self.close()
             raise
         self._socks = list(self.links)  # select() takes them by fileno()
-        self._held: dict[UdpLink | SerialLink, list[bytes]] | None = None  # per link
-        self._held_frame: dict[UdpLink | SerialLink, int] = {}  # a held datagram's lockstep frame
+        self._held: dict[Link, list[bytes]] | None = None  # per link
+        self._held_frame: dict[Link, int] = {}  # a held datagram's lockstep frame
         self.impairment: LinkImpairment | None = None
 
     def impair(self, cfg, seed: int, now_s: Callable[[], float]) -> LinkImpairment:
@@ -536,7 +694,7 @@ class Endpoints:
                     data = data if data is not None else self.pack(msg)
                     peer.send(self._seal(data, link))
 
-    def queue(self, data: bytes, link: UdpLink | SerialLink, frame_ms: int | None = None) -> None:
+    def queue(self, data: bytes, link: Link, frame_ms: int | None = None) -> None:
         """Packed ``data`` (lockstep frame ``frame_ms``, if it is one) to every peer of
         ``link``: now, or at :meth:`flush` when held."""
         data = self._seal(data, link)

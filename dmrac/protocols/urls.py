@@ -75,7 +75,9 @@ class LinkUrl:
         """Device string and keyword arguments for ``mavutil.mavlink_connection``."""
         if self.scheme == "serial":
             return self.device, {"baud": self.baud}
-        return f"{self.scheme}:{self.host}:{self.port}", {}
+        # pymavlink spells a TCP client "tcp:" (it has no "tcpout:")
+        scheme = "tcp" if self.scheme == "tcpout" else self.scheme
+        return f"{scheme}:{self.host}:{self.port}", {}
 
     def __str__(self) -> str:
         if self.scheme == "serial":

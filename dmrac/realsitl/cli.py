@@ -89,8 +89,9 @@ def run(args: argparse.Namespace) -> int:
             params=params,
             model=args.model or "quad",
         )
+    tcp = f"; its SERIAL2 is a TCP server at {ap.url('tcp')}" if "tcp" in ap.forwards else ""
     print(
-        f"dmrac autopilot: {args.family} running; its link sends to 127.0.0.1:{args.port} "
+        f"dmrac autopilot: {args.family} running; its link sends to 127.0.0.1:{args.port}{tcp} "
         f"(log {ap.log_path}); Ctrl-C stops it",
         file=sys.stderr,
     )

@@ -11,6 +11,9 @@ Each autopilot sees what it would on its own machine: PX4 sends its offboard-API
 (HIL_STATE_QUATERNION) to :19410+i; ArduCopter's SERIAL0 and SERIAL1 are UDP clients of
 :14550 and :14560. The bridge (:mod:`.netns`) carries each of those to a host port the
 caller chose (0: none), so a client listens there as it would listen for the real thing.
+ArduCopter's SERIAL2 keeps SITL's default, a TCP server (on 5763), forwarded to a free host
+port: ``ap.url("tcp")`` is the ``tcpout://`` URL a client connects with, as to SITL's
+SERIAL0 on its own machine.
 Parameters are given at boot (PX4: ``PX4_PARAM_*``; ArduPilot: an extra defaults file), on
 top of fresh defaults: the working folder is new each time.
 """
@@ -26,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dmrac.realsitl.builds import ArduPilotBuild, BuildError, Px4Build, find_ardupilot, find_px4
-from dmrac.realsitl.netns import Bridge, Namespace, Route
+from dmrac.realsitl.netns import Bridge, Namespace, Route, TcpForward
 
 #: PX4 SITL's fixed ports inside its machine (ROMFS init.d-posix/px4-rc.mavlink)
 PX4_OFFBOARD_REMOTE = 14540  # + instance, for instances 0..9
@@ -40,6 +43,8 @@ INSTANCE_CLAIM_PREFIX = "/tmp/dmrac-px4-instance-"  # + instance + ".lock": this
 #: ArduPilot SITL: where its two UDP-client serial ports send
 ARDUPILOT_SERIAL0_PORT = 14550
 ARDUPILOT_SERIAL1_PORT = 14560
+#: ...and the TCP server its SERIAL2 is by default (SITL's "tcp:3": base port 5760 + 3)
+ARDUPILOT_SERIAL2_TCP_PORT = 5763
 #: PX4 SITL's default home (also ArduPilot's CMAC-less autotest default here): Zurich
 DEFAULT_HOME = (47.397742, 8.545594, 488.0, 0.0)
 STOP_TIMEOUT_S = 10.0
@@ -58,9 +63,13 @@ class RunningAutopilot:
     ports: dict[str, int] = field(default_factory=dict)  # route name -> host target port
     _log: object = None
     _claim_fd: int | None = None  # PX4: this launcher's claim on the instance number
+    forwards: dict[str, TcpForward] = field(default_factory=dict)  # route name -> TCP server
 
     def url(self, route: str = "companion") -> str:
-        """The URL a client uses to hear ``route`` (it listens where the bridge sends)."""
+        """The URL a client uses to reach ``route``: it listens where the bridge sends, or
+        connects to a TCP forward."""
+        if route in self.forwards:
+            return f"tcpout://127.0.0.1:{self.forwards[route].host_port}"
         return f"udpin://127.0.0.1:{self.ports[route]}"
 
     @property
@@ -82,6 +91,8 @@ class RunningAutopilot:
                 self.process.kill()
                 self.process.wait()
         self.bridge.close()
+        for forward in self.forwards.values():
+            forward.close()
         self.namespace.close()
         if self._log is not None:
             self._log.close()
@@ -223,7 +234,8 @@ def start_ardupilot(
 ) -> RunningAutopilot:
     """ArduCopter SITL (its built-in ``model``: quad, hexa, octa, ...) with its autotest
     defaults (plus ``params``; another frame than a quad wants its FRAME_CLASS among them);
-    SERIAL0 reaches ``companion_port``, SERIAL1 ``gcs_port``."""
+    SERIAL0 reaches ``companion_port``, SERIAL1 ``gcs_port``; SERIAL2's TCP server is
+    ``url("tcp")``."""
     build = build or find_ardupilot()
     if build is None:
         raise BuildError(
@@ -257,12 +269,15 @@ def start_ardupilot(
         argv += ["--defaults", ",".join(defaults)]
     ns = Namespace()
     bridge = Bridge(ns, routes)
+    forwards = {"tcp": TcpForward(ns, ARDUPILOT_SERIAL2_TCP_PORT)}
     log_path = run_dir / "ardupilot.log"
     log = log_path.open("w")
     process = subprocess.Popen(
         ns.command(argv), cwd=work, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
     )
-    return RunningAutopilot("ardupilot", process, ns, bridge, run_dir, log_path, ports, log)
+    return RunningAutopilot(
+        "ardupilot", process, ns, bridge, run_dir, log_path, ports, log, forwards=forwards
+    )
 
 
 def _param_text(value: float) -> str:

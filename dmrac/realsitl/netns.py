@@ -1,4 +1,4 @@
-"""A private network namespace, and a UDP bridge from it to the host's loopback.
+"""A private network namespace, and UDP and TCP bridges from it to the host's loopback.
 
 PX4 and ArduPilot SITL bind every address of the machine and send to fixed loopback ports
 (PX4: 14540 for the offboard API, 14550 for a ground station). Run inside a private network
@@ -14,6 +14,8 @@ A :class:`Namespace` is a holder process made by ``unshare --net`` (``--user
 --map-root-user`` too where this process is not root); programs join it through
 ``nsenter``. The bridge's inner sockets are made by a thread that enters the namespace with
 setns(2) for as long as it creates them (a socket stays in the namespace it was made in).
+A :class:`TcpForward` does the same for a TCP server inside (ArduPilot SITL's serial ports
+listen on 5760 + n): each client that connects to its host port is connected through to it.
 Linux only.
 """
 
@@ -188,6 +190,82 @@ class Bridge:
             outer.close()
         os.close(self._wake_r)
         os.close(self._wake_w)
+
+
+#: bytes moved per read by a TCP forward
+_TCP_CHUNK = 65536
+
+
+class TcpForward:
+    """Connects each TCP client of host 127.0.0.1:``host_port`` (a free one) through to
+    127.0.0.1:``inner_port`` inside the namespace, and carries bytes both ways until either
+    end closes; the inside is connected to only when a client comes (as a client of the
+    server there would be)."""
+
+    def __init__(self, ns: Namespace, inner_port: int):
+        self._ns = ns
+        self.inner_port = inner_port
+        self.stats: Counter[str] = Counter()
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listener.bind((LOOPBACK, 0))
+        self._listener.listen(4)
+        self.host_port = self._listener.getsockname()[1]
+        self._stop = threading.Event()
+        self._open: set[socket.socket] = set()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._accept, name="netns-tcp", daemon=True)
+        self._thread.start()
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                outer, _ = self._listener.accept()
+            except OSError:  # closed
+                return
+            try:
+                with self._ns.entered():
+                    inner = socket.create_connection((LOOPBACK, self.inner_port), timeout=5.0)
+            except OSError:
+                self.stats["refused"] += 1
+                outer.close()
+                continue
+            self.stats["connections"] += 1
+            with self._lock:
+                self._open.update((outer, inner))
+            threading.Thread(
+                target=self._carry, args=(outer, inner), name="netns-tcp-pair", daemon=True
+            ).start()
+
+    def _carry(self, outer: socket.socket, inner: socket.socket) -> None:
+        other = {outer: inner, inner: outer}
+        direction = {outer: "in", inner: "out"}
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([outer, inner], [], [], 0.5)
+                for sock in ready:
+                    data = sock.recv(_TCP_CHUNK)
+                    if not data:
+                        return
+                    other[sock].sendall(data)
+                    self.stats[f"{direction[sock]}_bytes"] += len(data)
+        except OSError:
+            return
+        finally:
+            with self._lock:
+                self._open.difference_update((outer, inner))
+            outer.close()
+            inner.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            self._listener.shutdown(socket.SHUT_RDWR)  # wakes the accept (close alone does not)
+        self._listener.close()
+        with self._lock:
+            for sock in self._open:
+                with contextlib.suppress(OSError):
+                    sock.shutdown(socket.SHUT_RDWR)
+        self._thread.join(5.0)
 
 
 def _bound(host: str, port: int) -> socket.socket:

@@ -1,4 +1,4 @@
-"""Plant fixtures for the companion's closed-loop tests (lockstep over real UDP)."""
+"""Plant fixtures for the companion's closed-loop tests (lockstep over real UDP, or TCP)."""
 
 from __future__ import annotations
 
@@ -8,29 +8,33 @@ import pytest
 
 from dmrac.companion.config import LOCKSTEP_PLANT, CompanionConfig
 from dmrac.configtools import merge
+from dmrac.net import free_tcp_port
 from tests.support import free_udp_port, make_plant
 
 
 @pytest.fixture
 def plant_link(tmp_path: Path):
-    """Start a plant (``calm`` scenario unless overridden) listening on a free UDP port;
-    returns (plant, companion config pointed at it). Stopped after the test."""
+    """Start a plant (``calm`` scenario unless overridden) listening on a free UDP port (a
+    TCP one with ``transport="tcp"``); returns (plant, companion config pointed at it).
+    Stopped after the test."""
     started = []
 
-    def start(scenario="calm", clock="lockstep", overrides=None, autopilot=None, **values):
-        port = free_udp_port()
+    def start(
+        scenario="calm", clock="lockstep", overrides=None, autopilot=None, transport="udp", **values
+    ):
+        port = free_tcp_port() if transport == "tcp" else free_udp_port()
         plant = make_plant(
             scenario,
             overrides=overrides or {},
             clock=clock,
-            links=[f"udpin://127.0.0.1:{port}"],
+            links=[f"{transport}in://127.0.0.1:{port}"],
             run_dir=tmp_path / "plant",
             autopilot=autopilot,
         )
         plant.start()
         started.append(plant)
         cfg = CompanionConfig().with_values(
-            link__url=f"udpout://127.0.0.1:{port}",
+            link__url=f"{transport}out://127.0.0.1:{port}",
             record__out_dir=str(tmp_path / "runs"),
             record__plots=False,
             **values,

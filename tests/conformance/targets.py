@@ -2,7 +2,9 @@
 
 Each target sends its MAVLink to a fixed loopback port the client listens on, as PX4 and
 ArduPilot SITL do on their own machine (the project's plant is given a ``udpout`` link to
-that port; the real builds run in a private network namespace bridged to it):
+that port; the real builds run in a private network namespace bridged to it). An ArduPilot
+target is also a TCP server, as ArduPilot SITL's serial ports are (``tcp_url``; the plant's
+``tcpin`` link, the real build's SERIAL2 forwarded from the namespace):
 
   plant-px4        the plant, PX4 personality, real time
   plant-ardupilot  the plant, ArduPilot personality, real time
@@ -19,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dmrac.net import free_udp_port
+from dmrac.net import free_tcp_port, free_udp_port
 from dmrac.protocols.mavlink import mavlink2
 from tests.support import Client, make_plant
 
@@ -56,6 +58,7 @@ class Target:
     handle: object  # the Plant or the RunningAutopilot
     #: message types the target sent in its first seconds, before anybody asked for any
     unasked: set[str] = field(default_factory=set)
+    tcp_url: str | None = None  # tcpout:// to its TCP server (ArduPilot's serial ports)
 
     @property
     def url(self) -> str:
@@ -82,17 +85,17 @@ def start(name: str, run_dir: Path) -> Target:
     family = name.removeprefix("plant-")
     params = START_PARAMS[family]
     if name.startswith("plant-"):
-        plant = make_plant(
-            "calm",
-            clock="realtime",
-            links=[f"udpout://127.0.0.1:{port}"],
-            run_dir=run_dir,
-            autopilot=family,
-        )
+        links = [f"udpout://127.0.0.1:{port}"]
+        tcp_url = None
+        if family == "ardupilot":
+            tcp_port = free_tcp_port()
+            links.append(f"tcpin://127.0.0.1:{tcp_port}")
+            tcp_url = f"tcpout://127.0.0.1:{tcp_port}"
+        plant = make_plant("calm", clock="realtime", links=links, run_dir=run_dir, autopilot=family)
         plant.start()
         for key, value in params.items():
             plant.params.set(key, value)
-        return Target(name, family, False, port, plant)
+        return Target(name, family, False, port, plant, tcp_url=tcp_url)
     if name == "px4":
         if find_px4() is None:
             raise NotBuilt("no PX4 SITL build (DMRAC_PX4_SITL or scripts/autopilots build px4)")
@@ -104,6 +107,7 @@ def start(name: str, run_dir: Path) -> Target:
                 "ardupilot)"
             )
         handle = start_ardupilot(run_dir, companion_port=port, params=params)
+        return Target(name, family, True, port, handle, tcp_url=handle.url("tcp"))
     return Target(name, family, True, port, handle)
 
 

@@ -1,5 +1,6 @@
-"""Real clients against each target: MAVSDK's canonical offboard flow, and the companion
-(``dmrac fly``'s runner) flying a short hover over each backend."""
+"""Real clients against each target: MAVSDK's canonical offboard flow, the companion
+(``dmrac fly``'s runner) flying a short hover over each backend, and the companion's link
+over TCP to an ArduPilot's serial port."""
 
 from __future__ import annotations
 
@@ -9,9 +10,13 @@ import time
 import numpy as np
 import pytest
 
-from dmrac.companion.config import CompanionConfig
+from dmrac.companion.config import CompanionConfig, LinkConfig
+from dmrac.companion.link import open_link
+from dmrac.companion.profiles import ARDUPILOT
 from dmrac.companion.runner import fly
+from dmrac.companion.telemetry import AttitudeSample, ParamValue
 from tests.conformance import scenarios as sc
+from tests.support import CONNECT_TIMEOUT_S, EVENT_TIMEOUT_S, LinkDriver
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -25,6 +30,8 @@ HOVER_BOUND_M = 1.0
 TRUTH_BOUND_M = 2.0
 #: PX4's logger records vehicle_local_position_groundtruth at this rate [Hz]
 SIH_TRUTH_RATE_HZ = 50.0
+#: the companion's state rate [Hz], asked for over the TCP link
+STATE_RATE_HZ = 50.0
 
 
 async def _first(gen, condition=lambda v: True, timeout=30.0):
@@ -128,3 +135,26 @@ def _hover_against_sih_truth(target, run_dir) -> None:
     print(f"{log.name}: {in_window} truth samples, RMS {summary['rms_position_error_m']:.3f} m")
     assert in_window >= 0.8 * SIH_TRUTH_RATE_HZ * (t1 - t0)  # the flight is in that log
     assert summary["rms_position_error_m"] < TRUTH_BOUND_M
+
+
+@pytest.mark.family("ardupilot")
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_the_companion_link_over_tcp_gets_its_streams_and_parameters(target, backend):
+    """``dmrac fly --connect tcpout://...`` as to ArduPilot SITL's SERIAL0 (tcp:5760): the
+    link connects, asks this link's streams and reads the hover thrust over the stream."""
+    link = open_link(LinkConfig(backend=backend, url=target.tcp_url))
+    drive = LinkDriver(link)
+    try:
+        identity = link.connect(CONNECT_TIMEOUT_S)
+        assert identity.autopilot == sc.AUTOPILOT_ID["ardupilot"]
+        rates = ARDUPILOT.stream_rates(STATE_RATE_HZ)
+        link.configure(ARDUPILOT, rates, CONNECT_TIMEOUT_S)
+        got = drive.wait_for(lambda: len(drive.of_type(AttitudeSample)) >= 50, EVENT_TIMEOUT_S)
+        assert got, f"{len(drive.of_type(AttitudeSample))} ATTITUDE_QUATERNION over TCP"
+        link.request_param(sc.HOVER_PARAM["ardupilot"])
+        hover = drive.wait_event(
+            ParamValue, EVENT_TIMEOUT_S, lambda e: e.name == sc.HOVER_PARAM["ardupilot"]
+        )
+        assert hover is not None and 0.05 < hover.value < 0.95
+    finally:
+        link.close()
