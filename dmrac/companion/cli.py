@@ -24,7 +24,8 @@ error or ``refused`` (bad config, unknown name, unreachable autopilot, an autopi
 profile, a session step that timed out), 3 ``taken_over`` (the autopilot or a pilot took
 control away), 4 ``fault`` (the controller failed mid-flight), 5 ``disarmed`` (in the air),
 6 ``not_airborne`` / ``landed`` (the vehicle did not leave, or came back to, the ground),
-7 ``diverged`` (flew away from the reference: ``session.max_position_error_m``), 1 the rest
+7 ``diverged`` (flew away from the reference: ``session.max_position_error_m``; or lifted and
+came back down during the climb), 1 the rest
 (``link_lost``, ``estimate_lost``, ``interrupted``).
 """
 

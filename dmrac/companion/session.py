@@ -21,8 +21,9 @@ Safety rules:
 - A flight that does not happen is never reported completed: a vehicle that disarms in
   the air (``disarmed``), does not leave the ground during the climb (``not_airborne``),
   is on the ground during the fly phase (``landed``) or flies away from its reference
-  (``diverged``: ``session.max_position_error_m`` exceeded for DIVERGED_HOLD_S) ends the
-  session with that outcome.
+  (``diverged``: ``session.max_position_error_m`` exceeded for DIVERGED_HOLD_S, or a
+  vehicle that lifted and came back down during the climb) ends the session with that
+  outcome.
 - Watchdog: a control step that raises stops the stream for good (the autopilot's
   offboard-loss failsafe then acts, or the profile's fault mode is requested where the
   autopilot would hold the last setpoint); the MAVSDK backend also stops its own resend
@@ -179,7 +180,7 @@ OUTCOMES = (
     "refused",  # an autopilot or vehicle the companion has no profile for
     "link_lost",  # after a telemetry gap, no HEARTBEAT told the autopilot's mode
     "estimate_lost",  # in flight without a valid estimate for ESTIMATE_WAIT_S
-    "diverged",  # the position error stayed over session.max_position_error_m
+    "diverged",  # the position error stayed over its bound, or the climb fell back down
     "error",  # a session step timed out or the link failed
 )
 
@@ -267,6 +268,7 @@ class Session:
         self._last_cmd: Command | None = None
         self._hover_estimate: HoverThrustEstimator | None = None  # hover_thrust_source estimate
         self._ramped_from: float | None = None  # the take-off ramp's start, once it ran
+        self._peak_height_m = 0.0  # the highest the vehicle has been above the take-off point
         self._ground_m = np.zeros(3)  # the take-off point, local NED
         self._t_prev: float | None = None
         self._ms_prev: int | None = None
@@ -627,7 +629,9 @@ class Session:
             return
         height_m = self._height_m(nav.position_m)
         if height_m < AIRBORNE_HEIGHT_M:  # the ground carries part of the weight: no sample
-            if self.phase is Phase.CLIMB and self._lags_take_off(height_m):
+            # a vehicle that has lifted and comes back down is not short of thrust: no ramp
+            lifted = self._peak_height_m >= AIRBORNE_HEIGHT_M
+            if self.phase is Phase.CLIMB and not lifted and self._lags_take_off(height_m):
                 if self._ramped_from is None:
                     self._ramped_from = est.value
                     self._event(
@@ -721,10 +725,20 @@ class Session:
         return None
 
     def _climb(self, f: Frame) -> Command | None:
+        climbed_m = self._height_m(f.nav.position_m)
+        self._peak_height_m = max(self._peak_height_m, climbed_m)
         if f.t_s - self._seg_t0 >= self._segment.duration_s:
-            climbed_m = self._height_m(f.nav.position_m)
             planned_m = self._height_m(self.trajectory.start_m)
             if climbed_m < min(AIRBORNE_HEIGHT_M, 0.5 * planned_m):
+                peak_m = self._peak_height_m
+                if peak_m >= AIRBORNE_HEIGHT_M:  # it flew, and could not stay up
+                    self._abort(
+                        f.t_s,
+                        "diverged",
+                        f"the vehicle climbed to {peak_m:.2f} m above the take-off point, then "
+                        f"came down to {climbed_m:.2f} m of {planned_m:.2f} m during the climb",
+                    )
+                    return None
                 self._abort(
                     f.t_s,
                     "not_airborne",
@@ -825,6 +839,7 @@ class Session:
         s = self.cfg.session
         self.trajectory = Shifted(self.trajectory, self._ground_m)
         p0 = nav.position_m.copy()
+        self._peak_height_m = self._height_m(p0)
         start = self.trajectory.start_m
         above = np.array([p0[0], p0[1], start[2]])
         climb = Waypoints(np.array([p0, above, start]), s.climb_speed_m_s, self.trajectory.yaw_rad)

@@ -360,6 +360,31 @@ def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(p
 
 
 @pytest.mark.timeout(240)
+def test_a_vehicle_that_lifts_and_falls_back_in_the_climb_has_diverged_not_stayed_down(
+    plant_link,
+):
+    """TRUE motors 0.15 s slow (PX4 SIH with SIH_T_TAU=0.15 did the same): the companion's
+    attitude loop oscillates, the vehicle climbs above 2 m and comes back down. That flight
+    happened and failed: ``diverged``, not ``not_airborne``; and the take-off ramp, which is
+    for a vehicle short of thrust on the ground, is not started again on the way down."""
+    plant, cfg = plant_link(
+        overrides={"true": {"motor_time_constant_s": 0.15}},
+        trajectory__name="hover",
+        trajectory__duration_s=5.0,
+        controller__name="baseline",
+    )
+    record = fly(cfg, scenario="calm", truth=truth_of(plant))
+    events = run_events(record.run_dir)
+    print("\n".join(events[-6:]))
+    assert record.summary["outcome"] == "diverged"
+    fell = next(e for e in events if e.startswith("diverged: "))
+    assert "the vehicle climbed to " in fell and "then came down to" in fell
+    lifted = next(i for i, e in enumerate(events) if e.startswith("airborne at hover thrust "))
+    assert not any(e.startswith("take-off: ") for e in events[lifted:])
+    assert "requested LAND" in events
+
+
+@pytest.mark.timeout(240)
 def test_the_autopilot_controller_flies_its_own_thrust_and_nothing_is_estimated(plant_link):
     """``--controller autopilot`` sends position setpoints: no collective, so no hover-thrust
     estimate, whatever ``hover_thrust_source`` says."""
