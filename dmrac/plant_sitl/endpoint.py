@@ -181,7 +181,22 @@ SERIAL_READ_BYTES = 4096  # per read; a 921600 baud line carries 92 bytes a mill
 SERIAL_REOPEN_S = 1.0
 
 
-class SerialLink:
+class _StreamLink:
+    """What a byte-stream link (a serial line, a TCP connection) does alike: its one peer
+    is whatever is at the other end, and what it reads is parsed as a stream (a frame may
+    span reads)."""
+
+    def remember(self, peer: Peer) -> None:
+        """The stream's peer is its other end from the first byte."""
+
+    def parse(self, parser: mavlink2.MAVLink, data: bytes, stats: Counter) -> list:
+        return parse_stream(parser, data, stats)
+
+    def send_to(self, address, data: bytes, frame_ms: int | None = None) -> None:
+        self.broadcast(data, frame_ms)
+
+
+class SerialLink(_StreamLink):
     """A serial port of the plant (``serial:///dev/DEVICE:BAUD``), raw 8N1 at the URL's baud.
 
     What the plant sends passes through the UART model (:class:`UartTx`) in simulated time
@@ -249,15 +264,6 @@ class SerialLink:
 
     def peer(self, address) -> Peer:
         return self.peers[SERIAL_ADDRESS]
-
-    def remember(self, peer: Peer) -> None:
-        """A serial line always has its peer."""
-
-    def parse(self, parser: mavlink2.MAVLink, data: bytes, stats: Counter) -> list:
-        return parse_stream(parser, data, stats)
-
-    def send_to(self, address, data: bytes, frame_ms: int | None = None) -> None:
-        self.broadcast(data, frame_ms)
 
     def broadcast(self, data: bytes, frame_ms: int | None = None) -> None:
         """``data`` (whole frames; lockstep frame ``frame_ms``, if any) onto the line: now,
@@ -381,7 +387,7 @@ TCP_PENDING_MAX = 1 << 20
 TCP_READ_BYTES = 4096
 
 
-class TcpServerLink:
+class TcpServerLink(_StreamLink):
     """A TCP server link of the plant (``tcpin://HOST:PORT``): one client at a time.
 
     ArduPilot SITL's serial ports over TCP work this way (``--serial0 tcp:0`` listens on
@@ -420,15 +426,6 @@ class TcpServerLink:
 
     def peer(self, address: tuple[str, int]) -> Peer:
         return self.peers[address]
-
-    def remember(self, peer: Peer) -> None:
-        """The connected client is the peer from its first byte."""
-
-    def parse(self, parser: mavlink2.MAVLink, data: bytes, stats: Counter) -> list:
-        return parse_stream(parser, data, stats)
-
-    def send_to(self, address, data: bytes, frame_ms: int | None = None) -> None:
-        self.broadcast(data, frame_ms)
 
     def broadcast(self, data: bytes, frame_ms: int | None = None) -> None:
         for address in list(self.peers):

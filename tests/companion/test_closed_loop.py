@@ -227,9 +227,11 @@ def test_baseline_flies_the_ardupilot_personality(plant_link, configuration):
 
 
 @pytest.mark.slow
-def test_mavsdk_flies_the_ardupilot_personality_in_real_time(plant_link):
+@pytest.mark.parametrize("transport", ["udp", "tcp"])  # tcp: as to ArduPilot SITL's SERIAL0
+def test_mavsdk_flies_the_ardupilot_personality_in_real_time(plant_link, transport):
     plant, cfg = plant_link(
         autopilot="ardupilot",
+        transport=transport,
         clock="realtime",
         overrides={"ardupilot": {"origin_s": 0.5, "ready_s": 1.0}},  # booted a while ago
         link__backend="mavsdk",
@@ -241,6 +243,7 @@ def test_mavsdk_flies_the_ardupilot_personality_in_real_time(plant_link):
     s = record.summary
     assert s["outcome"] == "completed", record.result.events[-6:]
     assert s["autopilot"] == "ardupilot" and s["rms_position_error_m"] < 0.3
+    assert plant.stats.get("tcp_connections", 0) == (1 if transport == "tcp" else 0)
     assert not plant.armed
 
 

@@ -1,7 +1,7 @@
 """The companion over TCP, as it connects to ArduPilot SITL's SERIAL0 (a TCP server on
 5760): the plant's ``tcpin://`` link (one client at a time) and the companion's
-``tcpout://`` URL, both backends, on real loopback sockets; and the companion listening
-(``tcpin://``) for an autopilot that connects to it."""
+``tcpout://`` URL (MAVSDK's flight over it: test_closed_loop.py), on real loopback
+sockets; and the companion listening (``tcpin://``) for an autopilot that connects to it."""
 
 from __future__ import annotations
 
@@ -51,26 +51,6 @@ def test_the_companion_flies_arducopter_over_tcp(plant_link):
     assert s["rms_position_error_m"] < 0.2
     assert plant.stats["tcp_connections"] == 1
     assert plant.stats.get("tcp_tx_dropped", 0) == 0
-    assert not plant.armed
-
-
-@pytest.mark.slow  # real time: MAVSDK does not step the plant's lockstep clock
-def test_mavsdk_flies_arducopter_over_tcp(plant_link):
-    plant, cfg = plant_link(
-        autopilot="ardupilot",
-        transport="tcp",
-        clock="realtime",
-        overrides={"ardupilot": {"origin_s": 0.5, "ready_s": 1.0}},  # booted a while ago
-        link__backend="mavsdk",
-        trajectory__name="hover",
-        trajectory__duration_s=5.0,
-        controller__name="baseline",
-    )
-    record = fly(cfg, scenario="calm", truth=truth_of(plant))
-    s = record.summary
-    assert s["outcome"] == "completed", record.result.events[-6:]
-    assert s["autopilot"] == "ardupilot" and s["rms_position_error_m"] < 0.3
-    assert plant.stats["tcp_connections"] == 1
     assert not plant.armed
 
 
