@@ -200,12 +200,17 @@ def test_watchdog_stops_the_stream_and_the_plant_failsafe_fires(plant_link):
     assert plant.mode != px4.FlightMode.OFFBOARD
 
 
-@pytest.mark.parametrize("configuration", ["attitude", "position"])
-def test_baseline_flies_the_ardupilot_personality(plant_link, configuration):
+@pytest.mark.parametrize(
+    ("configuration", "transport"), [("attitude", "udp"), ("position", "udp"), ("attitude", "tcp")]
+)
+def test_baseline_flies_the_ardupilot_personality(plant_link, configuration, transport):
     """The ArduPilot profile on the plant's ArduCopter: streams asked for, GUIDED before
-    arming, the autopilot's take-off, the climb-rate thrust meaning, its LAND mode."""
+    arming, the autopilot's take-off, the climb-rate thrust meaning, its LAND mode. Over
+    TCP too, as to ArduPilot SITL's SERIAL0 (``tcpout://`` once reached pymavlink as
+    ``tcpout:``, which it does not know: the flight never started)."""
     plant, cfg = plant_link(
         autopilot="ardupilot",
+        transport=transport,
         trajectory__name="circle",
         trajectory__radius_m=2.0,
         trajectory__period_s=PERIOD_S,
@@ -223,6 +228,7 @@ def test_baseline_flies_the_ardupilot_personality(plant_link, configuration):
     assert (
         "phase ARM -> TAKEOFF" in events and "the autopilot's LAND mode lands the vehicle" in events
     )
+    assert plant.stats.get("tcp_connections", 0) == (1 if transport == "tcp" else 0)
     assert not plant.armed
 
 

@@ -1,7 +1,8 @@
 """The companion over TCP, as it connects to ArduPilot SITL's SERIAL0 (a TCP server on
 5760): the plant's ``tcpin://`` link (one client at a time) and the companion's
-``tcpout://`` URL (MAVSDK's flight over it: test_closed_loop.py), on real loopback
-sockets; and the companion listening (``tcpin://``) for an autopilot that connects to it."""
+``tcpout://`` URL (the flights over it, both backends: test_closed_loop.py), on real
+loopback sockets; and the companion listening (``tcpin://``) for an autopilot that
+connects to it."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ import pytest
 from dmrac.companion.config import LinkConfig
 from dmrac.companion.link import open_link
 from dmrac.companion.profiles import ARDUPILOT
-from dmrac.companion.runner import fly
 from dmrac.companion.telemetry import AttitudeSample
 from dmrac.net import free_tcp_port
 from dmrac.protocols.mavlink import GCS_COMPID, GCS_SYSID, codec, mavlink2
@@ -22,36 +22,10 @@ from tests.support import (
     EVENT_TIMEOUT_S,
     LinkDriver,
     TcpWire,
-    truth_of,
 )
 
-PERIOD_S = 10.0
 #: wall seconds a TCP client waits for the plant's first HEARTBEAT (it streams at 1 Hz)
 HEARTBEAT_WAIT_S = 5.0
-
-
-def test_the_companion_flies_arducopter_over_tcp(plant_link):
-    """pymavlink's TCP client is spelled ``tcp:`` (``tcpout://`` once went to it as
-    ``tcpout:``, which pymavlink does not know: the flight never started)."""
-    plant, cfg = plant_link(
-        autopilot="ardupilot",
-        transport="tcp",
-        trajectory__name="circle",
-        trajectory__radius_m=2.0,
-        trajectory__period_s=PERIOD_S,
-        trajectory__laps=2.0,
-        controller__name="baseline",
-    )
-    assert cfg.link.url.startswith("tcpout://127.0.0.1:")
-    record = fly(cfg, scenario="calm", truth=truth_of(plant), metrics_skip_s=PERIOD_S)
-    s = record.summary
-    print(f"ardupilot over TCP: {s['outcome']}, RMS {s['rms_position_error_m']:.3f} m")
-    assert s["outcome"] == "completed", record.result.events[-6:]
-    assert s["autopilot"] == "ardupilot" and s["thrust_field"] == "climb_rate"
-    assert s["rms_position_error_m"] < 0.2
-    assert plant.stats["tcp_connections"] == 1
-    assert plant.stats.get("tcp_tx_dropped", 0) == 0
-    assert not plant.armed
 
 
 def _connect(port: int) -> socket.socket:
