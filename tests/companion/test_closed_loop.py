@@ -368,6 +368,35 @@ def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(p
     assert estimated["rms_position_error_m"] < 0.1
 
 
+@pytest.mark.timeout(400)
+def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant_link):
+    """TRUE motors 0.12 s (spin-up; the NOMINAL's 0.0125 s): the attitude configuration's
+    law, designed for the NOMINAL rate loop, oscillates with nu_ad = 0 and the baseline
+    flies off its circle (``diverged``); with DMRAC's adaptive element on the same law
+    (nu_ad RMS 0.10-0.13 rad/s against a 0.15-0.41 rad/s rate command) it completes. PX4
+    SIH with SIH_T_TAU=0.15 (3x its default) did the same: baseline diverged or 1.6 m,
+    ``dmrac`` 0.19-0.23 m in four flights (docs/results.md)."""
+    slow = {"true": {"motor_time_constant_s": 0.12}}
+    flights = {}
+    for controller in ("baseline", "dmrac"):
+        plant, cfg = plant_link(
+            overrides=slow,
+            trajectory__name="circle",
+            trajectory__radius_m=2.0,
+            trajectory__period_s=PERIOD_S,
+            trajectory__laps=2.0,
+            controller__name=controller,
+        )
+        flights[controller] = fly(cfg, scenario="calm", truth=truth_of(plant))
+    for name, record in flights.items():
+        print(f"{name}: {record.summary['outcome']}, RMS {record.summary['rms_position_error_m']}")
+    assert flights["baseline"].summary["outcome"] == "diverged"
+    learned = flights["dmrac"].summary
+    assert learned["outcome"] == "completed", run_events(flights["dmrac"].run_dir)[-5:]
+    assert learned["rms_position_error_m"] < 0.15
+    assert learned["supervisor"]["fallbacks"] == 0
+
+
 @pytest.mark.timeout(240)
 def test_a_vehicle_that_lifts_and_falls_back_in_the_climb_has_diverged_not_stayed_down(
     plant_link,
