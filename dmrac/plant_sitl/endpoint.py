@@ -419,7 +419,7 @@ class TcpServerLink(_StreamLink):
         self.frames_sent: list[tuple[tuple[str, int], int]] = []
 
     def describe(self) -> str:
-        return f"listening on {self.url} (TCP, one client at a time)"
+        return f"listening on {self.url} for one TCP client at a time"
 
     def fileno(self) -> int:
         return (self.client or self.listener).fileno()
