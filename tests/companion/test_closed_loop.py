@@ -16,7 +16,7 @@ from dmrac.companion.inner_loop import FlightController
 from dmrac.companion.runner import fly
 from dmrac.protocols import px4
 from dmrac.protocols.mavlink import GCS_COMPID, GCS_SYSID, mavlink2
-from tests.support import companion_messages, run_events, truth_of
+from tests.support import PATIENT_LOCKSTEP, companion_messages, run_events, truth_of
 
 PERIOD_S = 10.0
 
@@ -376,8 +376,10 @@ def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant
     (nu_ad RMS 0.10-0.13 rad/s against a 0.15-0.41 rad/s rate command) it completes. PX4
     SIH with SIH_T_TAU=0.15 (3x its default) did the same: baseline diverged or 1.6 m,
     ``dmrac`` 0.19-0.23 m in four flights (docs/results.md)."""
-    slow = {"true": {"motor_time_constant_s": 0.12}}
-    flights = {}
+    # patient: a first step that compiles (numba, a cold CI cache) must not let the plant
+    # fly on without the companion; the flight is near its stability margin
+    slow = {"true": {"motor_time_constant_s": 0.12}, **PATIENT_LOCKSTEP}
+    flights, plants = {}, {}
     for controller in ("baseline", "dmrac"):
         plant, cfg = plant_link(
             overrides=slow,
@@ -388,12 +390,15 @@ def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant
             controller__name=controller,
         )
         flights[controller] = fly(cfg, scenario="calm", truth=truth_of(plant))
+        plants[controller] = plant
     for name, record in flights.items():
         print(f"{name}: {record.summary['outcome']}, RMS {record.summary['rms_position_error_m']}")
+    assert plants["dmrac"].stats.get("lockstep_ack_timeouts", 0) == 0  # the flight repeats
     assert flights["baseline"].summary["outcome"] == "diverged"
     learned = flights["dmrac"].summary
     assert learned["outcome"] == "completed", run_events(flights["dmrac"].run_dir)[-5:]
-    assert learned["rms_position_error_m"] < 0.15
+    late = [e for e in run_events(flights["dmrac"].run_dir) if "later than" in e]
+    assert learned["rms_position_error_m"] < 0.15, late
     assert learned["supervisor"]["fallbacks"] == 0
 
 
