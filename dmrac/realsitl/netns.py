@@ -225,6 +225,7 @@ class TcpForward:
             try:
                 with self._ns.entered():
                     inner = socket.create_connection((LOOPBACK, self.inner_port), timeout=5.0)
+                inner.settimeout(None)  # the timeout was for the connect; select paces reads
             except OSError:
                 self.stats["refused"] += 1
                 outer.close()
