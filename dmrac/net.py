@@ -1,5 +1,5 @@
 """Loopback UDP ports for the processes this project starts (demo, experiment, bench, the
-test harness), and leases on them across processes.
+test harness), and leases on them across processes; ``relay()`` joins two TCP connections.
 
 ``free_udp_port()`` (``free_tcp_port()`` for a TCP server) picks a port that is free now
 and hands it to a caller that binds it, or sends to it, some time later. Two things could
@@ -22,8 +22,10 @@ import contextlib
 import fcntl
 import os
 import secrets
+import select
 import socket
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -46,6 +48,31 @@ UDP_RECEIVE_BUFFER_B = 1 << 20
 def enlarge_receive_buffer(sock: socket.socket) -> None:
     """Give ``sock`` the project's UDP receive buffer (:data:`UDP_RECEIVE_BUFFER_B`)."""
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_B)
+
+
+#: bytes a relay moves per read
+RELAY_CHUNK_B = 65536
+#: wall seconds a relay waits for data before it looks at its stop event again
+RELAY_POLL_S = 0.2
+
+
+def relay(a: socket.socket, b: socket.socket, stop: threading.Event) -> None:
+    """Copy bytes both ways between two connected TCP sockets until either end closes, a
+    socket fails, or ``stop`` is set; then close both."""
+    other = {a: b, b: a}
+    try:
+        while not stop.is_set():
+            ready, _, _ = select.select([a, b], [], [], RELAY_POLL_S)
+            for sock in ready:
+                data = sock.recv(RELAY_CHUNK_B)
+                if not data:
+                    return
+                other[sock].sendall(data)
+    except OSError:
+        return
+    finally:
+        a.close()
+        b.close()
 
 
 def ephemeral_port_min() -> int:

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from dmrac.net import LOOPBACK, enlarge_receive_buffer, free_udp_port
+from dmrac.net import LOOPBACK, enlarge_receive_buffer, free_udp_port, relay
 from dmrac.protocols import lockstep
 from dmrac.protocols.mavlink import AUTOPILOT_COMPID, AUTOPILOT_SYSID, GCS_SYSID, mavlink2
 from dmrac.protocols.px4 import FlightMode, decode_custom_mode
@@ -398,22 +398,11 @@ class TcpWire:
     def _run(self) -> None:
         ends = [self._connect(port) for port in self._ports]
         if None in ends:
+            for end in ends:
+                if end is not None:
+                    end.close()
             return
-        a, b = ends
-        other = {a: b, b: a}
-        try:
-            while not self._stop.is_set():
-                ready, _, _ = select.select([a, b], [], [], 0.2)
-                for sock in ready:
-                    data = sock.recv(65536)
-                    if not data:
-                        return
-                    other[sock].sendall(data)
-        except OSError:
-            return
-        finally:
-            a.close()
-            b.close()
+        relay(*ends, self._stop)
 
     def close(self) -> None:
         self._stop.set()

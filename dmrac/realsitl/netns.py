@@ -37,7 +37,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from dmrac.errors import UserError
-from dmrac.net import LOOPBACK, enlarge_receive_buffer
+from dmrac.net import LOOPBACK, enlarge_receive_buffer, relay
 
 _CLONE_NEWNET = 0x40000000
 _CLONE_NEWUSER = 0x10000000
@@ -192,10 +192,6 @@ class Bridge:
         os.close(self._wake_w)
 
 
-#: bytes moved per read by a TCP forward
-_TCP_CHUNK = 65536
-
-
 class TcpForward:
     """Connects each TCP client of host 127.0.0.1:``host_port`` (a free one) through to
     127.0.0.1:``inner_port`` inside the namespace, and carries bytes both ways until either
@@ -238,24 +234,11 @@ class TcpForward:
             ).start()
 
     def _carry(self, outer: socket.socket, inner: socket.socket) -> None:
-        other = {outer: inner, inner: outer}
-        direction = {outer: "in", inner: "out"}
         try:
-            while not self._stop.is_set():
-                ready, _, _ = select.select([outer, inner], [], [], 0.5)
-                for sock in ready:
-                    data = sock.recv(_TCP_CHUNK)
-                    if not data:
-                        return
-                    other[sock].sendall(data)
-                    self.stats[f"{direction[sock]}_bytes"] += len(data)
-        except OSError:
-            return
+            relay(outer, inner, self._stop)
         finally:
             with self._lock:
                 self._open.difference_update((outer, inner))
-            outer.close()
-            inner.close()
 
     def close(self) -> None:
         self._stop.set()

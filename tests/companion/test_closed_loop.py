@@ -395,10 +395,9 @@ def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant
         print(f"{name}: {record.summary['outcome']}, RMS {record.summary['rms_position_error_m']}")
     assert plants["dmrac"].stats.get("lockstep_ack_timeouts", 0) == 0  # the flight repeats
     assert flights["baseline"].summary["outcome"] == "diverged"
-    learned = flights["dmrac"].summary
-    assert learned["outcome"] == "completed", run_events(flights["dmrac"].run_dir)[-5:]
-    late = [e for e in run_events(flights["dmrac"].run_dir) if "later than" in e]
-    assert learned["rms_position_error_m"] < 0.15, late
+    learned, events = flights["dmrac"].summary, run_events(flights["dmrac"].run_dir)
+    assert learned["outcome"] == "completed", events[-5:]
+    assert learned["rms_position_error_m"] < 0.15, [e for e in events if "later than" in e]
     assert learned["supervisor"]["fallbacks"] == 0
 
 
