@@ -19,7 +19,8 @@ Differences that matter:
   connect) and refuses to start with ``link.signing_key`` set.
 - LOCAL_POSITION_NED arrives without a timestamp in MAVSDK's PositionVelocityNed, and
   MAVSDK's subscriptions call back in no fixed order; it is stamped with the newest
-  autopilot time seen on any stream (at most one frame late), so it is never "late".
+  autopilot time seen on any stream (at most one frame late), so it is never "late"; one that
+  comes before any stamped frame is dropped.
 """
 
 from __future__ import annotations
@@ -225,6 +226,8 @@ class MavsdkLink(Link):
         )
 
     def _on_position(self, pv) -> None:
+        if not self._newest_us:
+            return  # no autopilot time seen yet to place it at; the next one comes in a period
         p, v = pv.position, pv.velocity
         self.events.put(
             PositionSample(
