@@ -105,7 +105,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="fly-phase seconds per run (default: the config's, 30 s with --quick)",
+        help="fly-phase seconds of every run (default: the config's; with --quick its "
+        "quick_duration_s, and no part of a study longer)",
     )
     parser.add_argument(
         "--config",

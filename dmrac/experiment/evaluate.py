@@ -135,7 +135,12 @@ def build_specs(cfg: StudyConfig, out: Path, parts: list[str], plan: dict[str, A
         )
     if "sweeps" in parts:
         specs["sweeps"] = sweep_specs(
-            cfg, out, list(ROLES), plan["sweeps"], plan.get("sweep_values")
+            cfg,
+            out,
+            list(ROLES),
+            plan["sweeps"],
+            plan["sweep_duration_s"],
+            plan.get("sweep_values"),
         )
     if retention:
         seeds = eval_seeds[: plan["retention_seeds"]]
@@ -145,7 +150,9 @@ def build_specs(cfg: StudyConfig, out: Path, parts: list[str], plan: dict[str, A
             if s.checkpoint_out is not None and s.seed in seeds
         }
         baselines = ["baseline", "baseline_position"]
-        specs["retention"] = retention_specs(cfg, out, trainers, baselines)
+        specs["retention"] = retention_specs(
+            cfg, out, trainers, baselines, plan["retention_duration_s"]
+        )
     if "ablations" in parts:
         seeds = eval_seeds[: plan["ablation_seeds"]]
         specs["ablations"] = [
@@ -312,18 +319,31 @@ def run_study(args, cfg: StudyConfig, executor, console) -> int:
 
 def study_plan(cfg: StudyConfig, args) -> dict[str, Any]:
     """The sizes of this run: the config's, or ``--quick`` (CI: 2 seeds, short runs, one
-    point per sweep, one ablation), or ``--seeds`` / ``--duration`` overrides."""
+    point per sweep, one ablation), or ``--seeds`` / ``--duration`` overrides.
+
+    The sweeps and retention have fly phases of their own (``sweep_run``, ``retention``);
+    ``--duration`` sets every run's, and under ``--quick`` no part flies longer than the
+    quick duration."""
     quick = bool(getattr(args, "quick", False))
     count = 2 if quick else args.seeds
     seeds = cfg.evaluation_seeds(count)
     duration = float(cfg.data["quick_duration_s" if quick else "duration_s"])
+    part_s = {
+        "sweeps": float(cfg.data["sweep_run"]["duration_s"]),
+        "retention": float(cfg.data["retention"]["duration_s"]),
+    }
     if args.duration is not None:
         duration = float(args.duration)
+        part_s = dict.fromkeys(part_s, duration)
+    elif quick:
+        part_s = {part: min(s, duration) for part, s in part_s.items()}
     sweeps = list(cfg.data.get("sweeps", {}))
     ablations = list(cfg.ablations)
     plan = {
         "evaluation_seeds": seeds,
         "duration_s": duration,
+        "sweep_duration_s": part_s["sweeps"],
+        "retention_duration_s": part_s["retention"],
         "sweeps": sweeps,
         "retention_seeds": min(int(cfg.data["retention"]["seeds"]), len(seeds)),
         "ablation_seeds": min(int(cfg.data["ablation_run"]["seeds"]), len(seeds)),
@@ -359,11 +379,12 @@ def protocol(cfg: StudyConfig, plan, parts: list[str]) -> dict[str, Any]:
         "sweeps": {
             "failure": f"RMS > {cfg.failure_rms_m} m or a failsafe",
             **cfg.data["sweep_run"],
+            "duration_s": plan["sweep_duration_s"],
         },
         "retention": {
             "learners": list(LEARNERS),
             "seeds": plan["evaluation_seeds"][: plan["retention_seeds"]],
-            "duration_s": cfg.data["retention"]["duration_s"],
+            "duration_s": plan["retention_duration_s"],
         },
         "ablations": {
             "base": ABLATION_BASE,

@@ -285,9 +285,15 @@ def evaluation_specs(
 
 
 def sweep_specs(
-    cfg: StudyConfig, out: Path, names: list[str], sweeps: list[str], points: int | None = None
+    cfg: StudyConfig,
+    out: Path,
+    names: list[str],
+    sweeps: list[str],
+    duration_s: float,
+    points: int | None = None,
 ) -> list:
-    """Every role at every point of each sweep (the first ``points`` of each)."""
+    """Every role at every point of each sweep (the first ``points`` of each), each run
+    ``duration_s`` of fly phase."""
     run = cfg.data["sweep_run"]
     seeds = cfg.evaluation_seeds(int(run["seeds"]))
     specs = []
@@ -302,7 +308,7 @@ def sweep_specs(
                             out,
                             name,
                             seed,
-                            float(run["duration_s"]),
+                            duration_s,
                             part="sweeps",
                             folder=f"{sweep}/{value:g}",
                             plant={section: {key: value}},
@@ -313,12 +319,16 @@ def sweep_specs(
 
 
 def retention_specs(
-    cfg: StudyConfig, out: Path, trainers: dict[tuple[str, int], FlightSpec], names: list[str]
+    cfg: StudyConfig,
+    out: Path,
+    trainers: dict[tuple[str, int], FlightSpec],
+    names: list[str],
+    duration_s: float,
 ) -> list:
     """Frozen runs of every trained learner in ``trainers`` ((role, seed) -> its evaluation
-    run) and the baselines of its configuration, on each retention trajectory."""
+    run) and the baselines of its configuration, on each retention trajectory, each
+    ``duration_s`` of fly phase."""
     ret = cfg.data["retention"]
-    duration = float(ret["duration_s"])
     specs = []
     for traj_name, traj in ret["trajectories"].items():
         for (name, seed), trained in trainers.items():
@@ -327,7 +337,7 @@ def retention_specs(
                     out,
                     name,
                     seed,
-                    duration,
+                    duration_s,
                     part="retention",
                     folder=traj_name,
                     trajectory=traj["trajectory"],
@@ -344,7 +354,7 @@ def retention_specs(
                         out,
                         name,
                         seed,
-                        duration,
+                        duration_s,
                         part="retention",
                         folder=traj_name,
                         trajectory=traj["trajectory"],

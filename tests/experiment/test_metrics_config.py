@@ -111,3 +111,33 @@ def test_supplementary_baselines_fly_the_position_configuration_on_request():
         )
     with pytest.raises(UserError, match="mrac_position"):
         cfg.controllers(["lqr"], ["tuned"])
+
+
+@pytest.mark.parametrize(
+    ("quick", "duration", "main_s", "sweep_s", "retention_s"),
+    [
+        (False, None, 30.0, 20.0, 20.0),  # each part its own (study.toml)
+        (True, None, 12.0, 12.0, 12.0),  # --quick: no part longer than quick_duration_s
+        (True, 4.0, 4.0, 4.0, 4.0),  # --duration: every run
+        (False, 25.0, 25.0, 25.0, 25.0),
+    ],
+)
+def test_every_part_of_a_study_flies_the_duration_it_was_asked(
+    quick, duration, main_s, sweep_s, retention_s
+):
+    from argparse import Namespace
+
+    from dmrac.experiment import study
+    from dmrac.experiment.evaluate import build_specs, protocol, study_plan
+
+    cfg = study.load()
+    plan = study_plan(cfg, Namespace(quick=quick, seeds=1, duration=duration))
+    specs = build_specs(cfg, Path("/tmp/x"), list(study.PARTS), plan)
+    want = {"evaluation": main_s, "attitude": main_s, "ablations": main_s}
+    want |= {"sweeps": sweep_s, "retention": retention_s}
+    for part, runs in specs.items():
+        trajectories = [s.companion["trajectory"] for s in runs]
+        fly_s = {round(t["laps"] * t["period_s"], 9) for t in trajectories}
+        assert fly_s == {want[part]}, part
+    told = protocol(cfg, plan, list(study.PARTS))  # what summary.json says they flew
+    assert (told["sweeps"]["duration_s"], told["retention"]["duration_s"]) == (sweep_s, retention_s)
