@@ -47,6 +47,23 @@ def pytest_terminal_summary(terminalreporter):
                 terminalreporter.write_line(text)
 
 
+def _work_unit(item) -> str:
+    """What one xdist worker runs together: the item's xdist group, else its module."""
+    mark = item.get_closest_marker("xdist_group")
+    if mark is not None:
+        return f"group {mark.kwargs.get('name', mark.args[0] if mark.args else '')}"
+    return item.nodeid.split("::", 1)[0]
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items):
+    """Long work first: the modules and xdist groups that hold a ``slow`` test move to the
+    front, each kept whole and in collection order, so the workers end on short tests and
+    not on a long module handed out last (xdist hands the work out in this order)."""
+    slow = {_work_unit(item) for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: _work_unit(item) not in slow)  # stable
+
+
 @pytest.fixture
 def free_port():
     """``free_port()`` -> a UDP port on 127.0.0.1 that is free now."""
