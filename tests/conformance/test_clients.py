@@ -107,6 +107,7 @@ def test_the_companion_flies_a_hover(target, client, backend, tmp_path):
     s = record.summary
     assert s["outcome"] == "completed", record.result.events[-8:]
     assert s["autopilot"] == target.family
+    print(f"hover on {target.name} over {backend}: RMS {s['rms_position_error_m']:.3f} m")
     # a hover held, not a figure of merit: real time on a shared 2-core machine (0.2-0.3 m
     # quiet, 0.7 m seen at a load of 9); the tracking figures are docs/results.md's
     assert s["rms_position_error_m"] < HOVER_BOUND_M
