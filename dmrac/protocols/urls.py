@@ -6,7 +6,8 @@
     tcpout://127.0.0.1:5760     connect to a TCP server
     serial:///dev/ttyACM0:921600  serial device and baud rate
 
-MAVSDK's older ``udp://[host]:port`` means ``udpin``; it is accepted as such.
+MAVSDK's older ``udp://[host]:port`` means ``udpin`` and its older ``tcp://host:port`` means
+``tcpout``; both are accepted as such.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ URL_FORMS = (
 _NET = re.compile(r"^(?P<host>[^:/]*):(?P<port>\d+)$")
 _SERIAL = re.compile(r"^(?P<device>/[^:]+)(?::(?P<baud>\d+))?$")
 DEFAULT_BAUD = 57600
+#: MAVSDK's spellings before v2, and what they mean now
+_OLD_SCHEMES = {"udp": "udpin", "tcp": "tcpout"}
 
 
 @dataclass(frozen=True)
@@ -46,8 +49,7 @@ class LinkUrl:
             raise UserError(
                 f"connection URL {url!r}: expected SCHEME://..., e.g. udpin://0.0.0.0:14540"
             )
-        if scheme == "udp":
-            scheme = "udpin"
+        scheme = _OLD_SCHEMES.get(scheme, scheme)
         if scheme == "serial":
             m = _SERIAL.match(rest)
             if not m:

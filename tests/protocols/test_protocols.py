@@ -36,6 +36,7 @@ def roundtrip(msg):
         ("udp://:14540", ("udpin:0.0.0.0:14540", {})),
         ("serial:///dev/ttyACM0:921600", ("/dev/ttyACM0", {"baud": 921600})),
         ("tcpout://127.0.0.1:5760", ("tcp:127.0.0.1:5760", {})),
+        ("tcp://127.0.0.1:5760", ("tcp:127.0.0.1:5760", {})),
     ],
 )
 def test_url_translation(url, expected):
