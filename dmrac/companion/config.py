@@ -327,6 +327,13 @@ class OuterLoopConfig(Section):
     remove a steady error); ``max_accel_m_s2`` bounds the horizontal and vertical command;
     ``max_tilt_deg`` the thrust vector's angle from vertical; ``thrust_min``/``thrust_max``
     the normalized collective.
+
+    Limit-cycle guard (:mod:`dmrac.companion.oscillation`): airborne, a rocking on roll
+    and pitch whose body rates exceed ``oscillation_rate_rms_rad_s`` RMS over
+    ``oscillation_window_s`` at 0.3-3 Hz is reported, and the horizontal acceleration and
+    tilt limits are scaled by ``oscillation_limit_scale`` for the rest of the flight (once;
+    1 reports only; a rate of 0 turns the guard off). A smaller swing costs the loop less
+    phase where the autopilot's attitude response is slower than assumed.
     """
 
     section: ClassVar[str] = "outer_loop"
@@ -344,6 +351,11 @@ class OuterLoopConfig(Section):
     max_tilt_deg: float = param(35.0, lo=1.0, hi=80.0, unit="deg")
     thrust_min: float = param(0.08, lo=0.0, hi=0.5)
     thrust_max: float = param(0.9, lo=0.1, hi=1.0)
+    #: normal flights on PX4 SIH and ArduCopter peak at 0.8-1.2 rad/s over 4 s (the
+    #: circle's start); the limit cycles seen were 2.5-3.1 rad/s
+    oscillation_rate_rms_rad_s: float = param(2.0, lo=0.0, hi=50.0, unit="rad/s")
+    oscillation_window_s: float = param(4.0, lo=1.0, hi=60.0, unit="s")
+    oscillation_limit_scale: float = param(0.5, lo=0.1, hi=1.0)
 
     def check(self) -> None:
         if self.thrust_min >= self.thrust_max:

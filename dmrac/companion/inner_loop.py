@@ -452,6 +452,12 @@ class FlightController:
             raise ValueError(f"hover thrust {hover_thrust!r}: expected a value in (0, 1)")
         self._mapping.hover_thrust = float(hover_thrust)
 
+    def scale_limits(self, scale: float) -> ThrustMapping:
+        """Scale the thrust mapping's horizontal acceleration and tilt limits from the
+        config's (:meth:`ThrustMapping.scale_limits`); the mapping, for its new limits."""
+        self._mapping.scale_limits(scale)
+        return self._mapping
+
     @property
     def _mapping(self) -> ThrustMapping:
         loop = self.loop

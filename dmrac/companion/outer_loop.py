@@ -64,13 +64,22 @@ class ThrustMapping:
     def __init__(self, cfg: OuterLoopConfig, hover_thrust: float):
         self.cfg = cfg
         self.hover_thrust = hover_thrust
+        self.max_tilt_rad = cfg.max_tilt_rad
         self.tan_tilt = math.tan(cfg.max_tilt_rad)
+        self.max_accel_h_m_s2 = cfg.max_accel_m_s2[0]
+
+    def scale_limits(self, scale: float) -> None:
+        """Scale the horizontal acceleration and tilt limits (the limit-cycle guard's
+        response) from the config's values."""
+        self.max_tilt_rad = self.cfg.max_tilt_rad * scale
+        self.tan_tilt = math.tan(self.max_tilt_rad)
+        self.max_accel_h_m_s2 = self.cfg.max_accel_m_s2[0] * scale
 
     def __call__(self, accel_m_s2: np.ndarray, yaw_rad: float) -> AttitudeTarget:
         cfg = self.cfg
         a = np.array(accel_m_s2, float)
         saturated = False
-        a_h_max, a_v_max = cfg.max_accel_m_s2
+        a_h_max, a_v_max = self.max_accel_h_m_s2, cfg.max_accel_m_s2[1]
         a_h = math.hypot(a[0], a[1])
         if a_h > a_h_max:
             a[:2] *= a_h_max / a_h

@@ -65,6 +65,8 @@ SUMMARY = "summary.json"
 INTERRUPTED = "interrupted"
 #: the prefix of the supervisor's entries in a run's events, then ``KIND: REASON``
 SUPERVISOR_EVENT = "supervisor: "
+#: the limit-cycle guard's events (:mod:`dmrac.companion.oscillation`) start with this
+OSCILLATION_EVENT = "oscillation: "
 _STREAM_MAGIC = b"DMRAC-STEPS 1\n"
 _RECORD_HEAD = struct.Struct("<cI")
 _SHAPE_ID = struct.Struct("<I")
@@ -399,6 +401,17 @@ def supervisor_block(events: list[tuple[float, str]]) -> dict[str, Any]:
     ]
     fallbacks = sum(entry["reason"].startswith("fallback:") for entry in entries)
     return {"fallbacks": fallbacks, "events": entries}
+
+
+def oscillation_block(events: list[tuple[float, str]]) -> dict[str, Any]:
+    """The summary's ``oscillation``, ``{detections, events: [{t_s, what}]}``: the limit
+    cycles the guard saw (events that start with :data:`OSCILLATION_EVENT`)."""
+    entries = [
+        {"t_s": t_s, "what": text[len(OSCILLATION_EVENT) :]}
+        for t_s, text in events
+        if text.startswith(OSCILLATION_EVENT)
+    ]
+    return {"detections": len(entries), "events": entries}
 
 
 def provisional_summary(config_dict: dict[str, Any]) -> dict[str, Any]:

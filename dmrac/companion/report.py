@@ -35,6 +35,7 @@ from dmrac.companion.record import (
     INTERRUPTED,
     STEP_STREAM,
     SUMMARY,
+    oscillation_block,
     read_event_stream,
     read_npz,
     read_step_stream,
@@ -108,6 +109,7 @@ def rebuild(run_dir: Path, truth_path: Path | None = None, plots: bool = True) -
             "steps": len(data),
             "overruns": _last(names, data, "overruns", int),
             "supervisor": supervisor_block(events),
+            "oscillation": oscillation_block(events),
         }
     )
     if unfinished:

@@ -31,6 +31,7 @@ from dmrac.companion.record import (
     SUPERVISOR_EVENT,
     Recorder,
     new_run_dir,
+    oscillation_block,
     rotate,
     supervisor_block,
     table_figures,
@@ -153,6 +154,7 @@ def fly(
             **link.counters(),
         },
         "supervisor": supervisor_block(result.events),
+        "oscillation": oscillation_block(result.events),
         "signing": link.signing_report(),
     }
     summary.update(

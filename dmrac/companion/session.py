@@ -74,6 +74,7 @@ from dmrac.companion.inner_loop import (
 from dmrac.companion.latency import LoopDelay, commanded_accel, predict
 from dmrac.companion.link import Link, SigningError
 from dmrac.companion.link_budget import LinkBudgetError, plan_streams
+from dmrac.companion.oscillation import Oscillation, OscillationMonitor
 from dmrac.companion.phases import AIRBORNE_PHASES, COMMANDING, Phase
 from dmrac.companion.profiles import (
     AutopilotProfile,
@@ -82,7 +83,7 @@ from dmrac.companion.profiles import (
     ProfileError,
     select_profile,
 )
-from dmrac.companion.record import step_row
+from dmrac.companion.record import OSCILLATION_EVENT, step_row
 from dmrac.companion.telemetry import (
     AttitudeSample,
     CommandAck,
@@ -288,6 +289,9 @@ class Session:
         self._mode_after_gap = False  # a HEARTBEAT came after that gap
         self._no_estimate_since: float | None = None
         self._restart_control = False  # the controller restarts from the next estimate
+        ol = cfg.outer_loop
+        self._rocking = OscillationMonitor(ol.oscillation_rate_rms_rad_s, ol.oscillation_window_s)
+        self._limits_scaled = False  # the limit-cycle guard has scaled the limits
 
     # -- bookkeeping --------------------------------------------------------------------
 
@@ -651,6 +655,36 @@ class Session:
         value = est.update(self._last_cmd.thrust, -float(nav.specific_force_m_s2[2]), dt_s)
         self.controller.set_hover_thrust(value)
 
+    def _watch_rocking(self, t: float, nav: NavState) -> None:
+        """The limit-cycle guard, airborne in the climb and the fly phase: a rocking is
+        reported, and the first one scales the thrust mapping's limits."""
+        if self.phase not in (Phase.CLIMB, Phase.FLY) or self.controller.name == "autopilot":
+            return
+        if self._height_m(nav.position_m) < AIRBORNE_HEIGHT_M:
+            return
+        found = self._rocking.update(t, nav.rates_rad_s)
+        if found is not None:
+            self._event(t, OSCILLATION_EVENT + self._answer_rocking(found))
+
+    def _answer_rocking(self, found: Oscillation) -> str:
+        ol = self.cfg.outer_loop
+        seen = (
+            f"roll/pitch rates {found.rms_rad_s:.2f} rad/s RMS over the last "
+            f"{ol.oscillation_window_s:g} s at {found.frequency_hz:.2f} Hz (the guard's bound "
+            f"{ol.oscillation_rate_rms_rad_s:g} rad/s)"
+        )
+        if self._limits_scaled or ol.oscillation_limit_scale >= 1.0:
+            return seen + "; limits as they are"
+        self._limits_scaled = True
+        mapping = self.controller.scale_limits(ol.oscillation_limit_scale)
+        return (
+            f"{seen}; tilt limit {ol.max_tilt_deg:g} -> "
+            f"{math.degrees(mapping.max_tilt_rad):.1f} deg, horizontal acceleration "
+            f"{ol.max_accel_m_s2[0]:g} -> {mapping.max_accel_h_m_s2:.2f} m/s^2 for the rest of "
+            "the flight (the autopilot's attitude response is slower than the loops assume: "
+            "docs/results.md)"
+        )
+
     def _lags_take_off(self, height_m: float) -> bool:
         """The climb's reference is TAKEOFF_LAG_M or more above the vehicle's height."""
         ref = self._ref
@@ -907,6 +941,7 @@ class Session:
             self._event(t, "controller restarted from the estimate")
         nav, ref = f.nav, self._ref
         self._estimate_hover_thrust(nav, dt)
+        self._watch_rocking(t, nav)
         horizon_s = self._delay.value_s if self._predicts else 0.0
         while len(self._in_flight) > 1 and self._in_flight[1][0] <= t:
             self._in_flight.popleft()  # superseded before now

@@ -41,6 +41,7 @@ def test_baseline_tracks_in_still_air_after_the_first_lap(plant_link, trajectory
     assert s["outcome"] == "completed"
     assert s["error_source"] == "truth"
     assert s["rms_position_error_m"] < 0.15
+    assert s["oscillation"]["detections"] == 0  # the limit-cycle guard is quiet
     assert not plant.armed  # landed and disarmed
     for name in ("config.toml", "companion.tlog", "steps.csv", "steps.npz", "summary.json"):
         assert (record.run_dir / name).stat().st_size > 0
@@ -369,18 +370,26 @@ def test_a_vehicle_too_heavy_to_lift_off_with_its_parameter_ramps_up_and_flies(p
 
 
 @pytest.mark.timeout(400)
-def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant_link):
+def test_slow_motors_rock_the_baseline_off_its_circle_unless_the_guard_cuts_its_limits(plant_link):
     """TRUE motors 0.12 s (spin-up; the NOMINAL's 0.0125 s): the attitude configuration's
-    law, designed for the NOMINAL rate loop, oscillates with nu_ad = 0 and the baseline
-    flies off its circle (``diverged``); with DMRAC's adaptive element on the same law
-    (nu_ad RMS 0.10-0.13 rad/s against a 0.15-0.41 rad/s rate command) it completes. PX4
-    SIH with SIH_T_TAU=0.15 (3x its default) did the same: baseline diverged or 1.6 m,
-    ``dmrac`` 0.19-0.23 m in four flights (docs/results.md)."""
+    law, designed for the NOMINAL rate loop, rocks with nu_ad = 0. Without the limit-cycle
+    guard the baseline flies off its circle (``diverged``); with it (the default) the rocking
+    is seen in the climb, the tilt and acceleration limits are halved and the baseline
+    completes. DMRAC's adaptive element on the same law (nu_ad RMS 0.10-0.13 rad/s against
+    a 0.15-0.41 rad/s rate command) flies it far better. PX4 SIH with SIH_T_TAU=0.15 (3x its
+    default) did the same: baseline diverged or 1.6 m, ``dmrac`` 0.19-0.23 m in four
+    flights; with 2-3x SIH's inertia the guard took baseline from 0.26-0.88 to 0.22-0.38 m
+    (docs/results.md)."""
     # patient: a first step that compiles (numba, a cold CI cache) must not let the plant
     # fly on without the companion; the flight is near its stability margin
     slow = {"true": {"motor_time_constant_s": 0.12}, **PATIENT_LOCKSTEP}
     flights, plants = {}, {}
-    for controller in ("baseline", "dmrac"):
+    for name, controller, guard in (
+        ("unguarded", "baseline", 0.0),
+        ("baseline", "baseline", None),
+        ("dmrac", "dmrac", None),
+    ):
+        guarded = {} if guard is None else {"outer_loop__oscillation_rate_rms_rad_s": guard}
         plant, cfg = plant_link(
             overrides=slow,
             trajectory__name="circle",
@@ -388,16 +397,24 @@ def test_dmrac_flies_a_vehicle_whose_slow_motors_make_the_baseline_diverge(plant
             trajectory__period_s=PERIOD_S,
             trajectory__laps=2.0,
             controller__name=controller,
+            **guarded,
         )
-        flights[controller] = fly(cfg, scenario="calm", truth=truth_of(plant))
-        plants[controller] = plant
+        flights[name] = fly(cfg, scenario="calm", truth=truth_of(plant))
+        plants[name] = plant
     for name, record in flights.items():
-        print(f"{name}: {record.summary['outcome']}, RMS {record.summary['rms_position_error_m']}")
+        s = record.summary
+        print(f"{name}: {s['outcome']}, RMS {s['rms_position_error_m']}, {s['oscillation']}")
     assert plants["dmrac"].stats.get("lockstep_ack_timeouts", 0) == 0  # the flight repeats
-    assert flights["baseline"].summary["outcome"] == "diverged"
+    assert flights["unguarded"].summary["outcome"] == "diverged"
+    assert flights["unguarded"].summary["oscillation"]["detections"] == 0
+    rocked = flights["baseline"].summary
+    assert rocked["outcome"] == "completed"
+    assert rocked["oscillation"]["detections"] >= 1
+    assert "tilt limit 35 -> 17.5 deg" in rocked["oscillation"]["events"][0]["what"]
     learned, events = flights["dmrac"].summary, run_events(flights["dmrac"].run_dir)
     assert learned["outcome"] == "completed", events[-5:]
     assert learned["rms_position_error_m"] < 0.15, [e for e in events if "later than" in e]
+    assert learned["rms_position_error_m"] < 0.5 * rocked["rms_position_error_m"]
     assert learned["supervisor"]["fallbacks"] == 0
 
 

@@ -53,6 +53,7 @@ def test_mavsdk_hover_and_step_in_real_time(plant_link):
     )
     assert s["error_source"] == "truth"
     assert s["max_position_error_m"] < 0.3
+    assert s["oscillation"]["detections"] == 0  # a step is no limit cycle
     assert not plant.armed
 
 
