@@ -351,8 +351,8 @@ class OuterLoopConfig(Section):
     max_tilt_deg: float = param(35.0, lo=1.0, hi=80.0, unit="deg")
     thrust_min: float = param(0.08, lo=0.0, hi=0.5)
     thrust_max: float = param(0.9, lo=0.1, hi=1.0)
-    #: normal flights on PX4 SIH and ArduCopter peak at 0.8-1.2 rad/s over 4 s (the
-    #: circle's start); the limit cycles seen were 2.5-3.2 rad/s
+    #: normal flights on PX4 SIH and ArduCopter peak at 0.7-1.4 rad/s over 4 s (a step,
+    #: the circle's start); the limit cycles seen were 2.5-3.2 rad/s
     oscillation_rate_rms_rad_s: float = param(2.0, lo=0.0, hi=50.0, unit="rad/s")
     oscillation_window_s: float = param(4.0, lo=1.0, hi=60.0, unit="s")
     oscillation_limit_scale: float = param(0.5, lo=0.1, hi=1.0)
