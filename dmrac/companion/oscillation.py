@@ -52,34 +52,41 @@ def zero_crossings(x: np.ndarray) -> int:
 class OscillationMonitor:
     """Feed it every airborne frame's body rates; :meth:`update` returns an
     :class:`Oscillation` when the last ``window_s`` hold a limit cycle above
-    ``rms_threshold_rad_s`` (0: never)."""
+    ``rms_threshold_rad_s`` (0: never). The window's sum of p^2 + q^2 is kept as samples
+    come and go, so a frame below the threshold costs O(1); the frequency is only counted
+    over a window above it."""
 
     def __init__(self, rms_threshold_rad_s: float, window_s: float):
         self.threshold = float(rms_threshold_rad_s)
         self.window_s = float(window_s)
         self._samples: deque[tuple[float, float, float]] = deque()
+        self._sum_sq = 0.0  # sum of p^2 + q^2 over the samples held [rad^2/s^2]
 
-    def clear(self) -> None:
+    def _clear(self) -> None:
         self._samples.clear()
+        self._sum_sq = 0.0
 
     def update(self, t_s: float, rates_rad_s: np.ndarray) -> Oscillation | None:
         if self.threshold <= 0.0:
             return None
         samples = self._samples
-        samples.append((t_s, float(rates_rad_s[0]), float(rates_rad_s[1])))
+        p, q = float(rates_rad_s[0]), float(rates_rad_s[1])
+        samples.append((t_s, p, q))
+        self._sum_sq += p * p + q * q
         while samples[0][0] < t_s - self.window_s:
-            samples.popleft()
+            _, p_old, q_old = samples.popleft()
+            self._sum_sq -= p_old * p_old + q_old * q_old
         span_s = t_s - samples[0][0]
         if span_s < FULL_SHARE * self.window_s:
             return None
-        pq = np.array([(p, q) for _, p, q in samples])
-        rms = math.sqrt(float(np.mean(np.sum(pq * pq, axis=1))))
+        rms = math.sqrt(max(self._sum_sq, 0.0) / len(samples))
         if rms <= self.threshold:
             return None
+        pq = np.array([(p, q) for _, p, q in samples])
         axis = int(np.argmax(np.std(pq, axis=0)))
         swing = pq[:, axis] - np.mean(pq[:, axis])
         frequency_hz = zero_crossings(swing) / (2.0 * span_s)
         if not F_MIN_HZ <= frequency_hz <= F_MAX_HZ:
             return None
-        samples.clear()
+        self._clear()
         return Oscillation(t_s, rms, frequency_hz)

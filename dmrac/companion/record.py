@@ -391,14 +391,17 @@ def table_figures(
     return out
 
 
+def _prefixed(events: list[tuple[float, str]], prefix: str, key: str) -> list[dict[str, Any]]:
+    """``[{t_s, key: text after prefix}]`` of the events that start with ``prefix``."""
+    return [
+        {"t_s": t_s, key: text[len(prefix) :]} for t_s, text in events if text.startswith(prefix)
+    ]
+
+
 def supervisor_block(events: list[tuple[float, str]]) -> dict[str, Any]:
     """The summary's ``supervisor``, ``{fallbacks, events: [{t_s, reason}]}``, from a run's
     events (the supervisor's start with :data:`SUPERVISOR_EVENT`)."""
-    entries = [
-        {"t_s": t_s, "reason": text[len(SUPERVISOR_EVENT) :]}
-        for t_s, text in events
-        if text.startswith(SUPERVISOR_EVENT)
-    ]
+    entries = _prefixed(events, SUPERVISOR_EVENT, "reason")
     fallbacks = sum(entry["reason"].startswith("fallback:") for entry in entries)
     return {"fallbacks": fallbacks, "events": entries}
 
@@ -406,11 +409,7 @@ def supervisor_block(events: list[tuple[float, str]]) -> dict[str, Any]:
 def oscillation_block(events: list[tuple[float, str]]) -> dict[str, Any]:
     """The summary's ``oscillation``, ``{detections, events: [{t_s, what}]}``: the limit
     cycles the guard saw (events that start with :data:`OSCILLATION_EVENT`)."""
-    entries = [
-        {"t_s": t_s, "what": text[len(OSCILLATION_EVENT) :]}
-        for t_s, text in events
-        if text.startswith(OSCILLATION_EVENT)
-    ]
+    entries = _prefixed(events, OSCILLATION_EVENT, "what")
     return {"detections": len(entries), "events": entries}
 
 
